@@ -1,0 +1,1 @@
+"""hexcube orchestration: configs, stage registry and runner, on-disk cache, reports, command line."""

@@ -1,0 +1,1 @@
+"""Per-stage artifact writers: ``<stage>.write(result, inputs, folder)`` writes files other than result.npz."""

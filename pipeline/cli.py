@@ -1,0 +1,202 @@
+"""The ``hexcube`` command line. The only place that prints and maps exceptions to exit codes."""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import warnings
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+def _parser():
+    p = argparse.ArgumentParser(
+        prog="hexcube",
+        description="Polycube all-hex meshing of closed surfaces, with Sokolov-Ray label repair.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run (or resume) the pipeline on a model",
+                       description="Run every stage (reusing cached ones) on a mesh; without CONFIG and "
+                                   "--input, mesh the built-in default model.")
+    r.add_argument("config", nargs="?", help="TOML config file or preset name in configs/ (default: none)")
+    r.add_argument("--input", "-i", help="input mesh: .obj .stl .ply .off (surface) or .mesh .vtu (tets)")
+    r.add_argument("--out", "-o", help="run folder (default: runs/<input name>)")
+    r.add_argument("--set", "-s", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config value (repeatable), e.g. --set deform.max_iterations=20")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--until", metavar="STAGE", help="stop after this stage")
+    g.add_argument("--only", metavar="STAGE", help="rerun just this stage (its inputs must be cached)")
+    r.add_argument("--force", action="store_true", help="recompute the selected stages even if cached")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress display")
+
+    s = sub.add_parser("status", help="show which stages of a run folder are fresh, stale or missing")
+    s.add_argument("config", nargs="?", help="config the run used (default: none)")
+    s.add_argument("--out", "-o", required=True, help="run folder")
+    s.add_argument("--set", "-s", action="append", default=[], metavar="SECTION.KEY=VALUE")
+
+    c = sub.add_parser("config", help="show the effective configuration")
+    c.add_argument("action", choices=["show"], help="show: print every key with its effective value")
+    c.add_argument("config", nargs="?", help="config file or preset")
+    c.add_argument("--set", "-s", action="append", default=[], metavar="SECTION.KEY=VALUE")
+
+    k = sub.add_parser("cache", help="manage cached stages of a run folder")
+    k.add_argument("action", choices=["clear"], help="clear: delete cached stage folders")
+    k.add_argument("stage", nargs="?", help="only this stage and the ones after it")
+    k.add_argument("--out", "-o", required=True, help="run folder")
+
+    p.add_argument("--version", action="version", version="hexcube 0.1.0")
+    return p
+
+
+def main(argv=None) -> int:
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    args = _parser().parse_args(argv)
+    from rich.console import Console
+
+    err = Console(stderr=True)
+    from stages.mesh.errors import HexcubeError, InvalidLabelingError, InvalidMeshError
+
+    from .errors import CacheWarning, ConfigError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", CacheWarning)
+            return _COMMANDS[args.command](args)
+    except ConfigError as exc:
+        err.print(f"[bold red]hexcube: configuration error:[/] {exc}", highlight=False, soft_wrap=True)
+        return EXIT_USAGE
+    except (InvalidMeshError, InvalidLabelingError) as exc:
+        err.print(f"[bold red]hexcube: invalid input:[/] {exc}", highlight=False, soft_wrap=True)
+        return EXIT_INPUT
+    except HexcubeError as exc:
+        err.print(f"[bold red]hexcube: failed:[/] {exc}", highlight=False, soft_wrap=True)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        err.print("[bold yellow]hexcube: interrupted[/]; completed stages are kept, rerun to resume.", soft_wrap=True)
+        return EXIT_INTERRUPTED
+
+
+def _cmd_run(args) -> int:
+    from rich.console import Console
+
+    from . import config, io, runner
+
+    console = Console(stderr=True)
+    cfg = config.load(args.config, args.set)
+    source = args.input or io.BUILTIN
+    out = Path(args.out) if args.out else runner.default_out(source)
+    hooks = _ProgressHooks(console, quiet=args.quiet)
+    try:
+        result = runner.run(source, out, cfg, until=args.until, only=args.only, force=args.force, hooks=hooks)
+    finally:
+        hooks.close()
+    _timing_table(console, result)
+    return EXIT_OK
+
+
+def _cmd_status(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from . import config, reports, runner
+
+    out = Path(args.out)
+    if not out.is_dir():
+        from .errors import ConfigError
+
+        raise ConfigError(f"run folder {out} does not exist.")
+    cfg = config.load(args.config, args.set)
+    table = Table(title=f"hexcube status: {out}")
+    for col in ("stage", "state", "wall s", "key metrics"):
+        table.add_column(col)
+    colors = {"fresh": "green", "stale": "yellow", "missing": "red", "corrupt": "red"}
+    for name, state, metrics in runner.status(out, cfg):
+        wall = metrics.get("wall_s")
+        table.add_row(name, f"[{colors[state]}]{state}[/]", "" if wall is None else f"{wall:.2f}",
+                      reports.key_metrics(metrics))
+    Console().print(table)
+    return EXIT_OK
+
+
+def _cmd_config(args) -> int:
+    from . import config
+
+    print(config.to_toml(config.load(args.config, args.set)), end="")
+    return EXIT_OK
+
+
+def _cmd_cache(args) -> int:
+    from . import registry
+
+    out = Path(args.out)
+    names = ["input"] + registry.names()
+    if args.stage is not None and args.stage not in names:
+        from .errors import ConfigError
+
+        raise ConfigError(f"unknown stage {args.stage!r}; stages: {', '.join(names)}.")
+    start = names.index(args.stage) if args.stage else 0
+    removed = 0
+    for i, name in enumerate(names[start:], start=start):
+        folder = out / f"{i:02d}_{name}"
+        if folder.is_dir():
+            shutil.rmtree(folder)
+            removed += 1
+    print(f"removed {removed} cached stage folder(s) from {out}")
+    return EXIT_OK
+
+
+_COMMANDS = {"run": _cmd_run, "status": _cmd_status, "config": _cmd_config, "cache": _cmd_cache}
+
+
+class _ProgressHooks:
+    """A rich progress display: one line per stage with a spinner and elapsed time."""
+
+    def __init__(self, console, quiet=False):
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.progress = None if quiet else Progress(
+            SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
+            transient=False,
+        )
+        self.tasks = {}
+        if self.progress:
+            self.progress.start()
+
+    def start(self, name):
+        if self.progress and name not in self.tasks:
+            self.tasks[name] = self.progress.add_task(f"{name}", total=1)
+
+    def end(self, row):
+        if not self.progress:
+            return
+        if row.name not in self.tasks:
+            self.tasks[row.name] = self.progress.add_task(row.name, total=1)
+        self.progress.update(self.tasks[row.name], completed=1, description=f"{row.name} ({row.status})")
+
+    def close(self):
+        if self.progress:
+            self.progress.stop()
+
+
+def _timing_table(console, result):
+    from rich.table import Table
+
+    from . import reports
+
+    table = Table(title=f"hexcube run: {result.out}")
+    for col in ("stage", "status", "wall s", "key metrics"):
+        table.add_column(col)
+    total = 0.0
+    for r in result.rows:
+        total += r.wall_s if r.status != "cached" else 0.0
+        table.add_row(r.name, r.status, f"{r.wall_s:.2f}", reports.key_metrics(r.metrics))
+    hits = sum(r.status == "cached" for r in result.rows)
+    table.caption = f"{hits}/{len(result.rows)} stages from cache; {total:.1f} s computed this run"
+    console.print(table)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Run configuration: TOML tables bound 1:1 to stage keyword parameters, validated before any work.
+
+``[deform] max_iterations = 20`` overrides the keyword ``max_iterations`` of ``stages.deform.deform``.
+Defaults live only in the function signatures; ``hexcube config show`` prints the effective values.
+"""
+from __future__ import annotations
+
+import difflib
+import inspect
+import typing
+from pathlib import Path
+
+from . import registry
+from .errors import ConfigError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+#: tables that are not stages: name -> (function whose keywords they bind, bounds)
+def _extra_tables():
+    from . import io
+
+    return {"input": (io.load_input, {})}
+
+
+def parameters(func) -> dict[str, inspect.Parameter]:
+    """Keyword-only parameters of ``func`` (the configurable knobs)."""
+    return {
+        n: p for n, p in inspect.signature(func).parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY
+    }
+
+
+def defaults(func) -> dict:
+    return {n: p.default for n, p in parameters(func).items()}
+
+
+def tables() -> dict[str, tuple]:
+    """Every configurable table: name -> (function, bounds)."""
+    out = dict(_extra_tables())
+    for s in registry.stages():
+        out[s.name] = (s.func, s.bounds)
+    return out
+
+
+def load(path=None, overrides=()) -> dict[str, dict]:
+    """Effective configuration {table: {key: value}} from a TOML file and ``table.key=value`` overrides."""
+    raw: dict = {}
+    source = "defaults"
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            alt = CONFIG_DIR / f"{path}.toml"
+            if alt.is_file():
+                path = alt
+            else:
+                raise ConfigError(f"config file {path} does not exist (presets: {', '.join(presets())}).")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+        source = str(path)
+    for item in overrides:
+        table, key, value = _parse_override(item)
+        raw.setdefault(table, {})[key] = value
+    return validate(raw, source=source)
+
+
+def presets() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def _parse_override(item: str):
+    if "=" not in item or "." not in item.split("=", 1)[0]:
+        raise ConfigError(f"override {item!r} must look like section.key=value (e.g. deform.max_iterations=20).")
+    lhs, rhs = item.split("=", 1)
+    table, key = lhs.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs.strip()  # bare words are strings: --set tetrahedralize.backend=tetgen
+    return table, key.strip(), value
+
+
+def validate(raw: dict, *, source: str = "config") -> dict[str, dict]:
+    """Check tables, keys, types and bounds; return the full effective parameters of every table."""
+    known = tables()
+    out = {}
+    for table, values in raw.items():
+        if table not in known:
+            hint = difflib.get_close_matches(table, known, n=1)
+            raise ConfigError(
+                f"{source}: unknown table [{table}]"
+                + (f"; did you mean [{hint[0]}]?" if hint else f"; known tables: {', '.join(known)}.")
+            )
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: [{table}] must be a table of keys, got {type(values).__name__}.")
+    for table, (func, bounds) in known.items():
+        params = parameters(func)
+        hints = typing.get_type_hints(func)
+        eff = {n: p.default for n, p in params.items()}
+        for key, value in raw.get(table, {}).items():
+            if key not in params:
+                hint = difflib.get_close_matches(key, params, n=1)
+                raise ConfigError(
+                    f"{source}: unknown key {key!r} in [{table}]"
+                    + (f"; did you mean {hint[0]!r}?" if hint else f"; valid keys: {', '.join(params)}.")
+                )
+            eff[key] = _check_value(table, key, value, hints.get(key), bounds.get(key), source)
+        out[table] = eff
+    return out
+
+
+def _check_value(table, key, value, annotation, bound, source):
+    where = f"{source}: [{table}] {key}"
+    origin = typing.get_origin(annotation)
+    if origin is typing.Literal:
+        choices = typing.get_args(annotation)
+        if value not in choices:
+            raise ConfigError(f"{where} = {value!r} is not one of {{{', '.join(map(repr, choices))}}}.")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}.")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}.")
+    elif annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}.")
+        value = float(value)
+    elif annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}.")
+    if bound is not None and isinstance(value, (int, float)):
+        lo, hi = bound
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            rng = f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+            raise ConfigError(f"{where} = {value!r} is out of range {rng}.")
+    return value
+
+
+def to_toml(config: dict[str, dict]) -> str:
+    """TOML text of an effective configuration (for ``hexcube config show``)."""
+    lines = []
+    for table, values in config.items():
+        lines.append(f"[{table}]")
+        for k, v in values.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if v is None:
+        return '""'
+    return repr(v)

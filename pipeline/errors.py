@@ -1,0 +1,10 @@
+"""Pipeline-level errors and warnings (stage errors live in stages.mesh.errors)."""
+from stages.mesh.errors import HexcubeError
+
+
+class ConfigError(HexcubeError, ValueError):
+    """A configuration file, table, key or value is invalid."""
+
+
+class CacheWarning(UserWarning):
+    """A cached stage could not be used and is being recomputed."""

@@ -1,0 +1,96 @@
+"""The pipeline graph: stages in order, their inputs ("stage.field") and parameter bounds.
+
+A stage module that is not built yet is simply absent (its import fails with ModuleNotFoundError).
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Callable
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    module: str                     # "stages.deform"
+    function: str                   # "deform"
+    inputs: dict                    # argument -> "stage.field" ("input.V" is the loaded input)
+    bounds: dict = field(default_factory=dict)   # parameter -> (low, high), None = unbounded
+
+    @property
+    def func(self) -> Callable:
+        return getattr(importlib.import_module(self.module), self.function)
+
+    @property
+    def version(self) -> int:
+        return int(getattr(importlib.import_module(self.module), "VERSION"))
+
+    def writer(self):
+        """The artifact writer ``write(result, inputs, folder)`` of this stage, or None."""
+        try:
+            mod = importlib.import_module(f"pipeline.artifacts.{self.name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"pipeline.artifacts.{self.name}":
+                raise
+            return None
+        return getattr(mod, "write", None)
+
+
+POS = (0.0, None)      # strictly positive values are checked by the stage; >= 0 here
+UNIT = (0.0, 1.0)
+
+ALL_STAGES = (
+    Stage("tetrahedralize", "stages.tetrahedralize", "tetrahedralize",
+          {"V": "input.V", "F": "input.F", "T": "input.T"},
+          {"edge_length_rel": (1e-3, 100.0), "edge_length_abs": POS, "epsilon": (1e-6, 0.1),
+           "threads": (0, 256), "max_opt_iter": (1, 10000), "timeout_s": (1.0, None)}),
+    Stage("deform", "stages.deform", "deform",
+          {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F"},
+          {"max_iterations": (0, 10000), "stop_alignment": UNIT, "confidence_delta": (1e-6, 1.0),
+           "step": (1e-6, 1.0), "smoothing_sigma_rel": POS}),
+    Stage("label", "stages.label", "label",
+          {"Y": "deform.Y", "F": "tetrahedralize.F", "X": "tetrahedralize.X"},
+          {"compactness": POS, "fidelity": POS, "min_chart_area_rel": POS}),
+    Stage("repair", "stages.repair", "repair",
+          {"X": "tetrahedralize.X", "F": "tetrahedralize.F", "L": "label.L", "Y": "deform.Y"},
+          {"max_rounds": (0, 100)}),
+    Stage("polycube", "stages.polycube", "polycube",
+          {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F",
+           "L": "repair.L", "Y": "deform.Y"},
+          {"iterations": (0, 1000)}),
+    Stage("voxelize", "stages.voxelize", "voxelize",
+          {"Xp": "polycube.Xp", "T": "polycube.T", "F": "polycube.F", "L": "polycube.L"},
+          {"size": POS, "target_count": (0, None)}),
+    Stage("mapback", "stages.mapback", "mapback",
+          {"X": "polycube.X", "T": "polycube.T", "point_tet": "voxelize.point_tet",
+           "point_bary": "voxelize.point_bary", "H": "voxelize.H"}),
+    Stage("postprocess", "stages.postprocess", "postprocess",
+          {"P": "mapback.P", "H": "mapback.H", "X": "tetrahedralize.X", "F": "tetrahedralize.F"},
+          {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0)}),
+)
+
+
+def _available(stage: Stage) -> bool:
+    try:
+        stage.func
+    except ModuleNotFoundError as exc:
+        if exc.name and (stage.module == exc.name or stage.module.startswith(exc.name + ".")):
+            return False
+        raise
+    except AttributeError:
+        return False
+    return True
+
+
+def stages() -> tuple[Stage, ...]:
+    """The built stages, in pipeline order, up to the first missing one (later ones lack inputs)."""
+    out = []
+    for s in ALL_STAGES:
+        if not _available(s):
+            break
+        out.append(s)
+    return tuple(out)
+
+
+def names() -> list[str]:
+    return [s.name for s in stages()]

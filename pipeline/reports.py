@@ -1,0 +1,53 @@
+"""Reports built from stage metrics: flat metric keys, run summary, timing table rows."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _scalar(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (list, tuple)):
+        return [_scalar(x) for x in v]
+    return v
+
+
+def flatten(stage: str, metrics) -> dict:
+    """``<stage>.<field>`` for scalar fields, ``<group>.<field>`` for a nested dataclass group."""
+    d = dataclasses.asdict(metrics) if dataclasses.is_dataclass(metrics) else dict(metrics)
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            for k2, v2 in v.items():
+                out[f"{k}.{k2}"] = _scalar(v2)
+        else:
+            out[f"{stage}.{k}"] = _scalar(v)
+    return out
+
+
+def read_metrics(folder) -> dict:
+    try:
+        return json.loads((Path(folder) / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+#: metrics shown in the status/timing tables, when present
+KEY_METRICS = (
+    "input.n_faces", "tetrahedralize.n_tets", "deform.alignment_error_after", "labeling.charts",
+    "labeling.valid", "repair.steps_inserted", "repair.infeasible_axes_after", "polycube.inverted_tets",
+    "voxelize.n_hex", "hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian",
+)
+
+
+def key_metrics(flat: dict) -> str:
+    parts = []
+    for k in KEY_METRICS:
+        if k in flat:
+            v = flat[k]
+            parts.append(f"{k.split('.', 1)[1]}={v:.4g}" if isinstance(v, float) else f"{k.split('.', 1)[1]}={v}")
+    return ", ".join(parts)

@@ -1,0 +1,218 @@
+"""Runs the registered stages in order with the on-disk cache (pipeline only; stages know nothing of it)."""
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import cache, io, registry, reports
+from .errors import ConfigError
+from .files import write_json, write_obj
+
+INPUT_VERSION = 1
+
+
+@dataclass
+class StageRow:
+    name: str
+    status: str          # "computed", "cached", "recomputed (corrupt)"
+    wall_s: float        # wall time of the stage when it was computed
+    folder: Path
+    metrics: dict = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    out: Path
+    rows: list
+
+
+class _Arrays:
+    """Stage outputs by "stage.field": in memory, or loaded lazily (read-only) from a cached folder."""
+
+    def __init__(self):
+        self.mem: dict[str, np.ndarray] = {}
+        self.folders: dict[str, Path] = {}
+
+    def get(self, ref):
+        if ref not in self.mem:
+            stage = ref.split(".", 1)[0]
+            for k, v in cache.load_arrays(self.folders[stage]).items():
+                self.mem[f"{stage}.{k}"] = v
+        return self.mem[ref]
+
+
+def folder_name(index: int, name: str) -> str:
+    return f"{index:02d}_{name}"
+
+
+def default_out(source: str) -> Path:
+    stem = "default" if source == io.BUILTIN else Path(source).stem
+    return Path("runs") / stem
+
+
+def _result_arrays(result) -> dict:
+    return {
+        f.name: getattr(result, f.name)
+        for f in dataclasses.fields(result) if f.name != "metrics" and isinstance(getattr(result, f.name), np.ndarray)
+    }
+
+
+def plan(until=None, only=None):
+    """Stages to consider (all up to ``until``/``only``) and the set that may be computed."""
+    stages = registry.stages()
+    names = [s.name for s in stages]
+    for opt, val in (("--until", until), ("--only", only)):
+        if val is not None and val not in names:
+            raise ConfigError(f"{opt} {val!r} is not a built stage; stages: {', '.join(names)}.")
+    last = names.index(only or until) if (only or until) else len(names) - 1
+    chosen = stages[: last + 1]
+    runnable = {only} if only else {s.name for s in chosen}
+    return chosen, runnable
+
+
+def run(source, out, config, *, until=None, only=None, force=False, hooks=None) -> RunResult:
+    """Run (or reuse) every stage up to ``until`` (or just ``only``) for ``source`` into ``out``.
+
+    ``config`` is the validated effective configuration (pipeline.config.load). ``hooks`` may have
+    ``start(name)`` and ``end(row)`` methods (progress display). The input is read and validated
+    before anything is written, so a refused input leaves no folder behind.
+    """
+    hooks = hooks or _NoHooks()
+    chosen, runnable = plan(until, only)
+    hooks.start("input")
+    t0 = time.perf_counter()
+    inp = io.load_input(source, **config["input"])
+    t_input = time.perf_counter() - t0
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache.clean_temporaries(out)
+    arrays = _Arrays()
+    digests: dict[str, str] = {}
+    rows = []
+
+    in_arrays = _result_arrays(inp)
+    in_digests = {k: cache.array_digest(v) for k, v in in_arrays.items()}
+    key = cache.stage_key("input", INPUT_VERSION, config["input"], in_digests)
+    folder = out / folder_name(0, "input")
+    state = cache.verify(folder, key)
+    flat = reports.flatten("input", inp.metrics)
+    if state != "fresh":
+        w = cache.StageWriter(folder)
+        try:
+            write_json(w.tmp / "metrics.json", dict(flat, wall_s=t_input))
+            write_obj(w.tmp / "input.obj", inp.V, inp.F)
+            w.commit({"stage": "input", "key": key, "outputs": in_digests, "params": config["input"]})
+        except BaseException:
+            w.abort()
+            raise
+    arrays.mem.update({f"input.{k}": v for k, v in in_arrays.items()})
+    digests.update({f"input.{k}": d for k, d in in_digests.items()})
+    row = StageRow("input", "computed" if state != "fresh" else "cached", t_input, folder, flat)
+    rows.append(row)
+    hooks.end(row)
+
+    for index, stage in enumerate(chosen, start=1):
+        params = config[stage.name]
+        inputs = {arg: digests[ref] for arg, ref in stage.inputs.items()}
+        key = cache.stage_key(stage.name, stage.version, params, inputs)
+        folder = out / folder_name(index, stage.name)
+        state = cache.verify(folder, key)
+        recompute = stage.name in runnable and (force or state != "fresh")
+        if not recompute:
+            if state != "fresh":
+                raise ConfigError(
+                    f"stage {stage.name} is {state} in {out}; run it first (hexcube run --until {stage.name})."
+                )
+            man = cache.read_manifest(folder)
+            arrays.folders[stage.name] = folder
+            digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
+            row = StageRow(stage.name, "cached", float(reports.read_metrics(folder).get("wall_s", 0.0)),
+                           folder, reports.read_metrics(folder))
+            rows.append(row)
+            hooks.end(row)
+            continue
+        if state == "corrupt":
+            cache.warn_corrupt(stage.name, folder)
+        hooks.start(stage.name)
+        kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
+        t0 = time.perf_counter()
+        result = stage.func(**kwargs, **params)
+        wall = time.perf_counter() - t0
+        res_arrays = _result_arrays(result)
+        out_digests = {k: cache.array_digest(v) for k, v in res_arrays.items()}
+        flat = reports.flatten(stage.name, result.metrics)
+        w = cache.StageWriter(folder)
+        try:
+            w.save_arrays(res_arrays)
+            write_json(w.tmp / "metrics.json", dict(flat, wall_s=wall))
+            writer = stage.writer()
+            if writer is not None:
+                writer(result, kwargs, w.tmp)
+            w.commit({
+                "stage": stage.name, "version": stage.version, "key": key, "params": params,
+                "inputs": inputs, "outputs": out_digests,
+                "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+            })
+        except BaseException:
+            w.abort()
+            raise
+        for k, v in res_arrays.items():
+            arrays.mem[f"{stage.name}.{k}"] = v
+        digests.update({f"{stage.name}.{k}": d for k, d in out_digests.items()})
+        status = "recomputed (corrupt)" if state == "corrupt" else "computed"
+        row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
+        rows.append(row)
+        hooks.end(row)
+    write_summary(out, rows)
+    return RunResult(out=out, rows=rows)
+
+
+def write_summary(out, rows):
+    """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times."""
+    summary = {}
+    for r in rows:
+        m = dict(r.metrics)
+        m.pop("wall_s", None)
+        summary.update(m)
+        summary[f"time.{r.name}"] = r.wall_s
+    write_json(Path(out) / "summary.json", summary)
+
+
+def status(out, config):
+    """Per stage: (name, state, metrics) with state fresh / stale / missing / corrupt, without computing."""
+    out = Path(out)
+    rows = []
+    man = cache.read_manifest(out / folder_name(0, "input"))
+    if man is None:
+        return [("input", "missing", {})] + [(s.name, "missing", {}) for s in registry.stages()]
+    digests = {f"input.{k}": d for k, d in man["outputs"].items()}
+    rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
+    broken = False
+    for index, stage in enumerate(registry.stages(), start=1):
+        folder = out / folder_name(index, stage.name)
+        if broken:
+            rows.append((stage.name, "missing" if cache.read_manifest(folder) is None else "stale",
+                         reports.read_metrics(folder)))
+            continue
+        inputs = {arg: digests.get(ref, "?") for arg, ref in stage.inputs.items()}
+        key = cache.stage_key(stage.name, stage.version, config[stage.name], inputs)
+        state = cache.verify(folder, key)
+        rows.append((stage.name, state, reports.read_metrics(folder)))
+        if state == "fresh":
+            digests.update({f"{stage.name}.{k}": d for k, d in cache.read_manifest(folder)["outputs"].items()})
+        else:
+            broken = True
+    return rows
+
+
+class _NoHooks:
+    def start(self, name):
+        pass
+
+    def end(self, row):
+        pass

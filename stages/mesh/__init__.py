@@ -1,0 +1,1 @@
+"""Shared geometry helpers (leaf package: numpy/scipy only, no stage or pipeline imports)."""

@@ -1,0 +1,117 @@
+"""Runner + cache behaviour on toy stages: reuse, invalidation, corruption, interruption, --only."""
+import numpy as np
+import pytest
+
+import toy_stages
+from pipeline import cache, config, registry, runner
+from pipeline.errors import CacheWarning, ConfigError
+from pipeline.files import write_obj
+from stages.mesh import shapes
+
+
+@pytest.fixture
+def toy(monkeypatch, tmp_path):
+    monkeypatch.setattr(registry, "ALL_STAGES", (
+        registry.Stage("a", "toy_stages", "stage_a", {"V": "input.V", "F": "input.F"}, {"scale": (0.0, 10.0)}),
+        registry.Stage("b", "toy_stages", "stage_b", {"Xa": "a.Xa"}),
+        registry.Stage("c", "toy_stages", "stage_c", {"Xb": "b.Xb"}),
+    ))
+    for k in toy_stages.CALLS:
+        toy_stages.CALLS[k] = 0
+    V, F = shapes.box((1.0, 1.0, 1.0), edge=0.5)
+    src = tmp_path / "cube.obj"
+    write_obj(src, V, F)
+    return src, tmp_path / "run"
+
+
+def _run(src, out, overrides=(), **kw):
+    return runner.run(str(src), out, config.load(None, overrides), **kw)
+
+
+def statuses(result):
+    return {r.name: r.status for r in result.rows}
+
+
+def test_second_run_reuses_every_stage(toy):
+    src, out = toy
+    first = _run(src, out)
+    assert statuses(first) == {"input": "computed", "a": "computed", "b": "computed", "c": "computed"}
+    second = _run(src, out)
+    assert statuses(second) == {"input": "cached", "a": "cached", "b": "cached", "c": "cached"}
+    assert toy_stages.CALLS == {"a": 1, "b": 1, "c": 1}
+    assert (out / "02_b" / "metrics.json").is_file() and (out / "summary.json").is_file()
+
+
+def test_parameter_change_reruns_that_stage_and_later_ones(toy):
+    src, out = toy
+    _run(src, out)
+    res = _run(src, out, ["b.offset=1.5"])
+    assert statuses(res) == {"input": "cached", "a": "cached", "b": "computed", "c": "computed"}
+    assert toy_stages.CALLS == {"a": 1, "b": 2, "c": 2}
+
+
+def test_version_change_invalidates(toy, monkeypatch):
+    src, out = toy
+    _run(src, out)
+    monkeypatch.setattr(toy_stages, "VERSION", 2)  # every toy stage shares the module VERSION
+    res = _run(src, out)
+    assert statuses(res)["a"] == "computed"
+
+
+@pytest.mark.parametrize("damage", ["corrupt", "truncate", "delete"])
+def test_damaged_artifact_is_detected_and_recomputed(toy, damage):
+    src, out = toy
+    _run(src, out)
+    npz = out / "02_b" / "result.npz"
+    if damage == "corrupt":
+        data = bytearray(npz.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        npz.write_bytes(bytes(data))
+    elif damage == "truncate":
+        npz.write_bytes(npz.read_bytes()[:100])
+    else:
+        npz.unlink()
+    with pytest.warns(CacheWarning, match="does not match its manifest"):
+        res = _run(src, out)
+    assert statuses(res)["b"] == "recomputed (corrupt)"
+    assert statuses(res)["c"] == "cached"  # b's recomputed output is identical, so c is still valid
+    assert np.array_equal(cache.load_arrays(out / "02_b")["Xb"], cache.load_arrays(out / "01_a")["Xa"])
+
+
+def test_interrupted_run_resumes_from_last_complete_stage(toy):
+    src, out = toy
+    with pytest.raises(KeyboardInterrupt):
+        _run(src, out, ["c.interrupt=true"])
+    assert not (out / "03_c").exists()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary folders left behind"
+    res = _run(src, out)
+    assert statuses(res) == {"input": "cached", "a": "cached", "b": "cached", "c": "computed"}
+    assert toy_stages.CALLS["a"] == 1
+
+
+def test_only_reruns_one_stage_and_needs_its_inputs(toy):
+    src, out = toy
+    with pytest.raises(ConfigError, match="run it first"):
+        _run(src, out, only="b")
+    _run(src, out, until="b")
+    assert not (out / "03_c").exists()
+    res = _run(src, out, only="b", force=True)
+    assert [r.name for r in res.rows] == ["input", "a", "b"]
+    assert statuses(res)["b"] == "computed" and toy_stages.CALLS["b"] == 2
+
+
+def test_status_reports_fresh_stale_missing(toy):
+    src, out = toy
+    _run(src, out, until="b")
+    st = {n: s for n, s, _ in runner.status(out, config.load(None))}
+    assert st == {"input": "fresh", "a": "fresh", "b": "fresh", "c": "missing"}
+    st = {n: s for n, s, _ in runner.status(out, config.load(None, ["a.scale=2.0"]))}
+    assert st["a"] == "stale" and st["b"] == "stale"
+
+
+def test_cached_arrays_are_read_only(toy):
+    src, out = toy
+    _run(src, out)
+    a = cache.load_arrays(out / "01_a")["Xa"]
+    with pytest.raises(ValueError):
+        a[0, 0] = 1.0

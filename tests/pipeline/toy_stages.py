@@ -1,0 +1,42 @@
+"""Tiny stand-in stages for runner and cache tests (they count their calls)."""
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+VERSION = 1
+CALLS = {"a": 0, "b": 0, "c": 0}
+
+
+@dataclass(frozen=True)
+class M:
+    value: float
+
+
+@dataclass(frozen=True)
+class RA:
+    Xa: np.ndarray
+    metrics: M
+
+
+@dataclass(frozen=True)
+class RB:
+    Xb: np.ndarray
+    metrics: M
+
+
+def stage_a(V, F, *, scale: float = 1.0):
+    CALLS["a"] += 1
+    return RA(Xa=V * scale, metrics=M(float(scale)))
+
+
+def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain"):
+    CALLS["b"] += 1
+    return RB(Xb=Xa + offset, metrics=M(float(offset)))
+
+
+def stage_c(Xb, *, interrupt: bool = False):
+    CALLS["c"] += 1
+    if interrupt:
+        raise KeyboardInterrupt
+    return RB(Xb=Xb * 2, metrics=M(float(Xb.sum())))
