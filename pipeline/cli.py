@@ -40,6 +40,7 @@ def _parser():
     c = sub.add_parser("config", help="show the effective configuration")
     c.add_argument("action", choices=["show"], help="show: print every key with its effective value")
     c.add_argument("config", nargs="?", help="config file or preset")
+    c.add_argument("--doc", action="store_true", help="every key commented out, with its documentation")
     c.add_argument("--set", "-s", action="append", default=[], metavar="SECTION.KEY=VALUE")
 
     k = sub.add_parser("cache", help="manage cached stages of a run folder")
@@ -124,7 +125,8 @@ def _cmd_status(args) -> int:
 def _cmd_config(args) -> int:
     from . import config
 
-    print(config.to_toml(config.load(args.config, args.set)), end="")
+    cfg = config.load(args.config, args.set)
+    print(config.documented_toml(cfg) if args.doc else config.to_toml(cfg), end="")
     return EXIT_OK
 
 

@@ -53,7 +53,8 @@ def labels_png(path, V, F, L, *, title="", highlight=None):
         colors = colors.copy()
         colors[np.asarray(highlight, dtype=bool)] = (255, 215, 0)
     mesh.cell_data["rgb"] = colors
-    p.add_mesh(mesh, scalars="rgb", rgb=True, show_edges=len(F) < 20000, edge_color=(60, 60, 60), line_width=0.3)
+    p.add_mesh(mesh, scalars="rgb", rgb=True, show_edges=len(F) < 20000, edge_color=(60, 60, 60), line_width=0.3,
+               ambient=0.45, diffuse=0.65, specular=0.0)
     _save(p, Path(path), title)
 
 

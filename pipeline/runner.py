@@ -11,6 +11,7 @@ import numpy as np
 
 from . import cache, io, registry, reports
 from .errors import ConfigError
+from stages.mesh.errors import HexcubeError
 from .files import write_json, write_obj
 
 INPUT_VERSION = 1
@@ -141,7 +142,13 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
         t0 = time.perf_counter()
-        result = stage.func(**kwargs, **params)
+        try:
+            result = stage.func(**kwargs, **params)
+        except HexcubeError as exc:
+            # keep what was done and say where it stopped (reports and benchmarks read this)
+            write_summary(out, rows, failure={"failed.stage": stage.name, "failed.error": str(exc),
+                                              "failed.type": type(exc).__name__})
+            raise
         wall = time.perf_counter() - t0
         res_arrays = _result_arrays(result)
         out_digests = {k: cache.array_digest(v) for k, v in res_arrays.items()}
@@ -172,9 +179,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     return RunResult(out=out, rows=rows)
 
 
-def write_summary(out, rows):
-    """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times."""
-    summary = {}
+def write_summary(out, rows, failure=None):
+    """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times (and the failure, if any)."""
+    summary = dict(failure or {})
     for r in rows:
         m = dict(r.metrics)
         m.pop("wall_s", None)

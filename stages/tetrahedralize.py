@@ -52,6 +52,7 @@ def tetrahedralize(
     backend: Literal["pytetwild", "tetgen"] = "pytetwild",
     edge_length_rel: float = 1.0,
     edge_length_abs: float = 0.0,
+    min_edge_length_diag: float = 0.02,
     epsilon: float = 1e-3,
     threads: int = 0,
     max_opt_iter: int = 80,
@@ -70,6 +71,9 @@ def tetrahedralize(
         Target tet edge length relative to the mean input edge length (used unless ``edge_length_abs`` > 0).
     edge_length_abs : float
         Target edge length in model units; 0 = use ``edge_length_rel``.
+    min_edge_length_diag : float
+        Lower bound of the relative target, as a fraction of the bbox diagonal, so that finely
+        tessellated inputs do not give huge tet meshes (0 disables; ignored with ``edge_length_abs``).
     epsilon : float
         pytetwild envelope, relative to the bbox diagonal.
     threads : int
@@ -92,7 +96,10 @@ def tetrahedralize(
         used_backend = "input"
     else:
         diag = float(np.linalg.norm(V.max(0) - V.min(0)))
-        target = edge_length_abs if edge_length_abs > 0 else edge_length_rel * mean_edge_length(V, F)
+        if edge_length_abs > 0:
+            target = edge_length_abs
+        else:
+            target = max(edge_length_rel * mean_edge_length(V, F), min_edge_length_diag * diag)
         if backend == "pytetwild":
             X, T = _run_pytetwild(V, F, target / diag, epsilon, threads, max_opt_iter, timeout_s)
         elif backend == "tetgen":

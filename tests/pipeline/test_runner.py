@@ -115,3 +115,20 @@ def test_cached_arrays_are_read_only(toy):
     a = cache.load_arrays(out / "01_a")["Xa"]
     with pytest.raises(ValueError):
         a[0, 0] = 1.0
+
+
+def test_stage_failure_is_recorded_in_summary(toy, monkeypatch):
+    import json
+
+    from stages.mesh.errors import StageFailedError
+
+    def broken(Xb, *, interrupt: bool = False):
+        raise StageFailedError("c cannot work on this input")
+
+    src, out = toy
+    monkeypatch.setattr(toy_stages, "stage_c", broken)
+    with pytest.raises(StageFailedError):
+        _run(src, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed.stage"] == "c" and "cannot work" in summary["failed.error"]
+    assert "b.value" in summary and not (out / "03_c").exists()

@@ -1,0 +1,98 @@
+"""Quality of (nH, 8) VTK-ordered hexahedra: 8-corner scaled Jacobian, and surface Hausdorff distance.
+
+Scaled Jacobian (algorithm.md §2.6.4): at each of the 8 corners take the three incident edge vectors in
+right-handed order, normalise them, and take the determinant; the hex SJ is the minimum over the 8
+corners. This is the evocube / robustPolycube definition. Verdict additionally evaluates the Jacobian at
+the hex centre; hexcube does **not** (a hex with all 8 corner SJ = 1 is a parallelepiped with right angles).
+SJ = 1 for a rectangular box, < 1 when sheared, <= 0 when a corner is inverted or degenerate.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: VTK hexahedron corner offsets (unit cube): bottom 0-3 counter-clockwise seen from +z, top 4-7 above them
+HEX_CORNERS = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int32
+)
+
+#: for corner c, its three neighbours (e1, e2, e3) with det[e1, e2, e3] > 0 on the unit cube
+CORNER_NEIGHBOURS = np.array(
+    [[1, 3, 4], [2, 0, 5], [3, 1, 6], [0, 2, 7], [7, 5, 0], [4, 6, 1], [5, 7, 2], [6, 4, 3]], dtype=np.int32
+)
+
+#: the 6 faces of a VTK hex, each ordered so that its normal ((p1-p0) x (p3-p0)) points outward
+HEX_FACES = np.array(
+    [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]], dtype=np.int32
+)
+
+#: the 12 edges of a VTK hex
+HEX_EDGES = np.array(
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]], dtype=np.int32
+)
+
+
+def corner_jacobians(P, H):
+    """(nH, 8) scaled Jacobian of every corner of every hex.
+
+    Parameters
+    ----------
+    P : (nP, 3) float64
+    H : (nH, 8) int, VTK order
+
+    Returns
+    -------
+    (nH, 8) float64 in [-1, 1]; a corner with a zero-length edge gets -1 (degenerate counts as inverted).
+    """
+    P = np.asarray(P, dtype=np.float64)
+    H = np.asarray(H)
+    base = P[H]                                   # (nH, 8, 3)
+    e = P[H[:, CORNER_NEIGHBOURS]] - base[:, :, None, :]  # (nH, 8, 3 edges, 3)
+    n = np.linalg.norm(e, axis=3)
+    ok = (n > 0).all(axis=2)
+    e = e / np.where(n > 0, n, 1.0)[..., None]
+    det = np.einsum("hci,hci->hc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2]))
+    return np.where(ok, det, -1.0)
+
+
+def scaled_jacobian(P, H):
+    """(nH,) hex scaled Jacobian = min over the 8 corners (no centre Jacobian; see module docstring).
+
+    Examples
+    --------
+    >>> scaled_jacobian(HEX_CORNERS.astype(float), np.arange(8)[None]).tolist()
+    [1.0]
+    """
+    if len(H) == 0:
+        return np.zeros(0)
+    return corner_jacobians(P, H).min(axis=1)
+
+
+def vertex_min_jacobian(sj, H, nP):
+    """(nP,) minimum hex SJ over the hexes incident to each point (+inf for unused points)."""
+    out = np.full(nP, np.inf)
+    np.minimum.at(out, np.asarray(H).ravel(), np.repeat(sj, 8))
+    return out
+
+
+def quads_to_triangles(Q):
+    """(2 nQ, 3) triangles splitting each quad along its 0-2 diagonal (same orientation)."""
+    Q = np.asarray(Q)
+    return np.concatenate([Q[:, [0, 1, 2]], Q[:, [0, 2, 3]]]).astype(np.int64)
+
+
+def hausdorff_rel(PA, FA, VB, FB):
+    """Symmetric vertex-to-surface Hausdorff distance between two triangle surfaces, / bbox diagonal of B.
+
+    Unreferenced vertices are removed first (``igl.hausdorff`` would sample them). libigl measures
+    max(min(va, B), min(vb, A)): vertices of one mesh against the other surface, both ways.
+    """
+    import igl
+
+    def clean(V, F):
+        V, F, _, _ = igl.remove_unreferenced(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64))
+        return V, F
+
+    VA, FA = clean(PA, FA)
+    VB, FB = clean(VB, FB)
+    diag = float(np.linalg.norm(VB.max(axis=0) - VB.min(axis=0)))
+    return float(igl.hausdorff(VA, FA, VB, FB)) / diag

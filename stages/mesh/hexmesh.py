@@ -1,0 +1,163 @@
+"""Topology and local operations on (nH, 8) VTK-ordered hex meshes: boundary quads, edges, pillowing, smoothing.
+
+Smoothing never lowers quality: a move is kept only when, for every point it touches, the minimum
+8-corner scaled Jacobian of the incident hexes does not decrease (so the global minimum never drops
+and no hex gets inverted); moves are proposed for all points at once and rejected where they hurt.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .hex_quality import HEX_EDGES, HEX_FACES, scaled_jacobian, vertex_min_jacobian
+
+
+def boundary_quads(H):
+    """(nQ, 4) int32 boundary quads, outward ((p1-p0) x (p3-p0) points out), and (nQ,) int32 hex of each."""
+    H = np.asarray(H)
+    faces = H[:, HEX_FACES].reshape(-1, 4)
+    key = np.sort(faces, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    once = np.flatnonzero(counts[inverse.ravel()] == 1)
+    return faces[once].astype(np.int32), (once // 6).astype(np.int32)
+
+
+def edge_graph(cells, pairs, n):
+    """(n x n) symmetric 0/1 CSR adjacency of points joined by the local ``pairs`` of each cell."""
+    e = np.asarray(cells)[:, pairs].reshape(-1, 2)
+    g = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    g = ((g + g.T) > 0).astype(np.float64)
+    return g.tocsr()
+
+
+QUAD_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0]])
+
+
+def quad_normals(P, Q):
+    """(nQ, 3) area vectors of quads (half the cross product of the diagonals)."""
+    p = P[Q]
+    return 0.5 * np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])
+
+
+def point_normals(P, Q, n):
+    """(n, 3) unit area-weighted normals of quad-surface points (zero off the surface)."""
+    a = quad_normals(P, Q)
+    N = np.zeros((n, 3))
+    for k in range(4):
+        np.add.at(N, Q[:, k], a)
+    ln = np.linalg.norm(N, axis=1, keepdims=True)
+    return N / np.where(ln > 0, ln, 1.0)
+
+
+def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
+    """Add one layer of hexes under the boundary (algorithm.md §2.6.1).
+
+    Every boundary point is duplicated; the copy stays on the surface and becomes the new boundary, the
+    original is moved inward by ``offset`` x the mean length of its boundary edges, along the mitred
+    inward direction v solving n_q . v = -delta for its quad normals (least squares, so box edges and
+    corners get a uniform layer). Points whose move would invert a hex have their offset halved, up to
+    ``max_halvings`` times (then they stay, giving a flat layer there that smoothing must repair).
+
+    Returns
+    -------
+    P2 : (nP + nB, 3) float64; H2 : (nH + nQ, 8) int32 (old hexes first); n_new : int, hexes added.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    H = np.asarray(H, dtype=np.int32)
+    Q, _ = boundary_quads(H)
+    nP = len(P)
+    bpts = np.unique(Q.ravel())
+    copy_of = np.full(nP, -1, dtype=np.int64)
+    copy_of[bpts] = nP + np.arange(len(bpts))
+    P2 = np.vstack([P, P[bpts]])
+    # new hex: bottom = inner (original) quad, top = its copy; the outward quad orders the bottom so
+    # that (p1-p0) x (p3-p0) points to the top, which is the positive VTK orientation
+    H_new = np.hstack([Q, copy_of[Q]]).astype(np.int32)
+    H2 = np.vstack([H, H_new])
+
+    # mitred inward offset of the originals
+    a = quad_normals(P, Q)
+    area = np.linalg.norm(a, axis=1)
+    nq = a / np.where(area > 0, area, 1.0)[:, None]
+    M = np.zeros((nP, 3, 3))
+    b = np.zeros((nP, 3))
+    for k in range(4):
+        np.add.at(M, Q[:, k], area[:, None, None] * nq[:, :, None] * nq[:, None, :])
+        np.add.at(b, Q[:, k], -area[:, None] * nq)
+    elen = np.linalg.norm(P[Q[:, QUAD_EDGES[:, 1]]] - P[Q[:, QUAD_EDGES[:, 0]]], axis=2)  # (nQ, 4)
+    lsum = np.zeros(nP)
+    lcnt = np.zeros(nP)
+    for k in range(4):
+        np.add.at(lsum, Q[:, k], elen.sum(axis=1) / 4.0)
+        np.add.at(lcnt, Q[:, k], 1.0)
+    Mb, bb = M[bpts], b[bpts]
+    w, U = np.linalg.eigh(Mb)
+    keep = w > 0.05 * w[:, -1:]  # drop directions with no support (smooth surface: only the normal)
+    winv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+    v = np.einsum("bij,bj,bkj,bk->bi", U, winv, U, bb)  # pseudo-inverse solve: unit-thickness mitre
+    delta = offset * lsum[bpts] / lcnt[bpts]
+    step = delta[:, None] * v
+    scale = np.ones(len(bpts))
+    was_valid = np.r_[scaled_jacobian(P, H) > 0, np.ones(len(H_new), dtype=bool)]  # hexes already inverted don't block
+    for _ in range(max_halvings + 1):
+        trial = P2.copy()
+        trial[bpts] = P[bpts] + scale[:, None] * step
+        sj = scaled_jacobian(trial, H2)
+        bad_pts = np.zeros(len(P2), dtype=bool)
+        bad_pts[H2[(sj <= 0) & was_valid].ravel()] = True
+        bad = bad_pts[bpts]
+        if not bad.any():
+            break
+        scale[bad] *= 0.5
+    else:
+        scale[bad] = 0.0
+        trial[bpts] = P[bpts] + scale[:, None] * step
+    return trial, H2, len(H_new)
+
+
+def accept_moves(P, H, proposal, movable, sj_old=None, *, max_rejections: int = 20):
+    """Positions where every proposed move that would lower a local minimum SJ is reverted.
+
+    Parameters
+    ----------
+    P : (nP, 3) current positions; H : (nH, 8); proposal : (nP, 3) proposed positions;
+    movable : (nP,) bool, points allowed to move.
+
+    Returns
+    -------
+    P_new : (nP, 3); sj_new : (nH,); n_moved : int.
+    """
+    if sj_old is None:
+        sj_old = scaled_jacobian(P, H)
+    nP = len(P)
+    local_old = vertex_min_jacobian(sj_old, H, nP)
+    moving = movable & np.any(proposal != P, axis=1)
+    for _ in range(max_rejections):
+        trial = np.where(moving[:, None], proposal, P)
+        sj = scaled_jacobian(trial, H)
+        local = vertex_min_jacobian(sj, H, nP)
+        worse = local < local_old - 1e-12
+        if not worse.any():
+            return trial, sj, int(moving.sum())
+        # revert every point of the hexes that got worse around a point whose local minimum dropped
+        hurt = (sj < sj_old - 1e-12) & worse[H].any(axis=1)
+        revert = np.zeros(nP, dtype=bool)
+        revert[H[hurt].ravel()] = True
+        if not (moving & revert).any():
+            break
+        moving &= ~revert
+    return P.copy(), sj_old, 0
+
+
+def laplacian_targets(P, graph):
+    """(nP, 3) mean of the graph neighbours of each point (the point itself where it has none)."""
+    deg = np.asarray(graph.sum(axis=1)).ravel()
+    mean = graph @ P
+    has = deg > 0
+    out = P.copy()
+    out[has] = mean[has] / deg[has, None]
+    return out
+
+
+def hex_edges_graph(H, n):
+    return edge_graph(H, HEX_EDGES, n)

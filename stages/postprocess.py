@@ -1,0 +1,260 @@
+"""Post-processing of a hex mesh (P, H) against the input surface (X, F): padding, smoothing, untangling, quality (algorithm.md §2.6).
+
+1. Padding: one pillow layer under the boundary (stages/mesh/hexmesh.pillow, mitred inward offset).
+2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
+   the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
+   is kept only if it has no more inverted hexes and a min scaled Jacobian at least as high.
+3. Smoothing sweeps: interior points move towards the mean of their hex-edge neighbours; surface
+   points by a tangential Laplacian then onto the closest point of the input surface; points on sharp
+   feature curves along the curve then onto the input's feature edges; feature corners stay fixed.
+   A move is kept only if it lowers no local minimum SJ (stages/mesh/hexmesh.accept_moves).
+
+Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
+Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
+triangulated hex boundary and the input surface, vertex-sampled both ways (igl.hausdorff), divided by
+the bbox diagonal of the input surface.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mesh import adjacency, checks
+from .mesh import hexmesh
+from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
+from .mesh.simplices import face_normals
+
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class HexQuality:
+    count: int
+    min_scaled_jacobian: float
+    mean_scaled_jacobian: float
+    inverted: int               # hexes with SJ <= 0
+    below_0_2: int              # hexes with SJ < 0.2
+    hausdorff_rel: float
+
+
+@dataclass(frozen=True)
+class PostprocessMetrics:
+    hex: HexQuality
+    padding_hexes: int
+    smoothing_iterations_done: int
+    untangled: bool             # the untangler's result was kept
+    input_min_scaled_jacobian: float
+    n_feature_points: int       # hex boundary points on sharp feature curves
+    n_corner_points: int        # hex boundary points fixed at feature corners
+
+
+@dataclass(frozen=True)
+class PostprocessResult:
+    P: np.ndarray               # (nP, 3) float64 final hex points
+    H: np.ndarray               # (nH, 8) int32 hexes, VTK order
+    sj: np.ndarray              # (nH,) float64 8-corner scaled Jacobian
+    metrics: PostprocessMetrics
+
+
+def postprocess(
+    P,
+    H,
+    X,
+    F,
+    *,
+    padding: bool = True,
+    padding_offset: float = 0.3,
+    smoothing: bool = True,
+    smoothing_iterations: int = 10,
+    smoothing_step: float = 0.5,
+    untangle: bool = True,
+    untangle_rounds: int = 4,
+    untangle_iterations: int = 200,
+    project: bool = True,
+    feature_angle_deg: float = 35.0,
+) -> PostprocessResult:
+    """Pad, untangle and smooth a hex mesh, projecting its boundary onto the input surface.
+
+    Parameters
+    ----------
+    P : (nP, 3) float64
+        Hex points (mapback).
+    H : (nH, 8) int32
+        Hexes, VTK order.
+    X : (nX, 3) float64
+        Input tet vertices (only those referenced by F are used).
+    F : (nF, 3) int32
+        Input boundary surface, outward.
+    padding : bool
+        Add one pillow layer under the boundary.
+    padding_offset : float
+        Inward offset of the old boundary, relative to its local mean edge length.
+    smoothing : bool
+        Run the smoothing sweeps.
+    smoothing_iterations : int
+        Maximum number of sweeps (stops early when no move is accepted).
+    smoothing_step : float
+        Fraction of the Laplacian move proposed per sweep.
+    untangle : bool
+        Run the elliptic untangler (boundary fixed); its result is kept only if it is better.
+    untangle_rounds, untangle_iterations : int
+        Epsilon rounds and L-BFGS iterations per round of the untangler.
+    project : bool
+        Let boundary points slide on the input surface (else they stay fixed).
+    feature_angle_deg : float
+        Dihedral angle above which an edge is a sharp feature (of the input and of the hex boundary).
+
+    Returns
+    -------
+    PostprocessResult
+    """
+    P = checks.as_points(P, name="P")
+    H = checks.as_simplices(H, 8, len(P), name="H")
+    X = checks.as_points(X, name="X")
+    F = checks.as_simplices(F, 3, len(X), name="F")
+    sj = scaled_jacobian(P, H)
+    sj_in = float(sj.min()) if len(sj) else 0.0
+    n_pad = 0
+    if padding:
+        P, H, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
+        sj = scaled_jacobian(P, H)
+    Q, _ = hexmesh.boundary_quads(H)
+    on_surface = np.zeros(len(P), dtype=bool)
+    on_surface[Q.ravel()] = True
+
+    untangled = False
+    if untangle and len(H):
+        P, sj, untangled = _untangle(P, H, sj, on_surface, untangle_rounds, untangle_iterations)
+
+    cos_feat = np.cos(np.radians(feature_angle_deg))
+    feat_E = _input_feature_edges(X, F, cos_feat)
+    kind, curve_graph = _classify_boundary(P, Q, X, feat_E, cos_feat)
+    done = 0
+    if smoothing:
+        P, sj, done = _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj,
+                              smoothing_iterations, smoothing_step, project)
+
+    Tq = quads_to_triangles(Q)
+    haus = hausdorff_rel(P, Tq, X, F) if len(Q) else 0.0
+    quality = HexQuality(
+        count=len(H),
+        min_scaled_jacobian=float(sj.min()) if len(sj) else 0.0,
+        mean_scaled_jacobian=float(sj.mean()) if len(sj) else 0.0,
+        inverted=int(np.sum(sj <= 0)),
+        below_0_2=int(np.sum(sj < 0.2)),
+        hausdorff_rel=float(haus),
+    )
+    metrics = PostprocessMetrics(
+        hex=quality,
+        padding_hexes=int(n_pad),
+        smoothing_iterations_done=int(done),
+        untangled=bool(untangled),
+        input_min_scaled_jacobian=sj_in,
+        n_feature_points=int(np.sum(kind == 1)),
+        n_corner_points=int(np.sum(kind == 2)),
+    )
+    return PostprocessResult(P=np.ascontiguousarray(P), H=np.ascontiguousarray(H, dtype=np.int32),
+                             sj=np.ascontiguousarray(sj), metrics=metrics)
+
+
+def _untangle(P, H, sj, fixed, rounds, iterations):
+    """Elliptic optimisation of the interior points; returns (P, sj, kept)."""
+    from .mesh import untangle as ut
+
+    edge = float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
+    Tc, G, w = ut.hex_corner_tets(H, edge=edge)
+    index = np.full((len(P), 3), -1, dtype=np.int64)
+    free = np.flatnonzero(~fixed)
+    if free.size == 0:
+        return P, sj, False
+    index[free] = np.arange(3 * free.size).reshape(-1, 3)
+    B, c = ut.selection(index, P)
+    out = ut.untangle(Tc, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations)
+    sj_new = scaled_jacobian(out.X, H)
+    better = (np.sum(sj_new <= 0) <= np.sum(sj <= 0)) and sj_new.min() >= sj.min()
+    if better:
+        return np.ascontiguousarray(out.X), sj_new, True
+    return P, sj, False
+
+
+def _input_feature_edges(X, F, cos_feat):
+    """(k, 2) edges of the input surface whose dihedral angle exceeds the feature angle."""
+    emap = adjacency.edge_map(F)
+    E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
+    N, _ = face_normals(X, F)
+    two = (E2F >= 0).all(axis=1)
+    cosang = np.einsum("ij,ij->i", N[E2F[:, 0]], N[np.maximum(E2F[:, 1], 0)])
+    return emap.E[two & (cosang < cos_feat)]
+
+
+def _classify_boundary(P, Q, X, feat_E, cos_feat):
+    """Kind of every point (0 = surface or interior, 1 = on a feature curve, 2 = fixed corner) and the curve graph.
+
+    A hex boundary edge is a feature when its two quads meet at more than the feature angle and its
+    midpoint lies on an input feature edge (within a quarter of its length).
+    """
+    import igl
+    import scipy.sparse as sp
+
+    nP = len(P)
+    e = Q[:, hexmesh.QUAD_EDGES].reshape(-1, 2)
+    q = np.repeat(np.arange(len(Q)), 4)
+    key = np.sort(e, axis=1)
+    uE, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    two = cnt[inv] == 2  # edges of a manifold quad surface (non-manifold ones are never features)
+    order = np.argsort(inv[two], kind="stable")
+    pair_q = q[two][order].reshape(-1, 2)
+    uE = uE[inv[two][order].reshape(-1, 2)[:, 0]]
+    n = hexmesh.quad_normals(P, Q)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    sharp = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) < cos_feat
+    kind = np.zeros(nP, dtype=np.int8)
+    if not len(feat_E) or not sharp.any():
+        return kind, sp.csr_matrix((nP, nP))
+    cand = uE[sharp]
+    mid = 0.5 * (P[cand[:, 0]] + P[cand[:, 1]])
+    length = np.linalg.norm(P[cand[:, 1]] - P[cand[:, 0]], axis=1)
+    d2, _, _ = igl.point_mesh_squared_distance(mid, X, feat_E.astype(np.int64))
+    fe = cand[np.sqrt(d2) < 0.25 * length]
+    deg = np.bincount(fe.ravel(), minlength=nP)
+    kind[deg == 2] = 1
+    kind[(deg == 1) | (deg >= 3)] = 2
+    curve = fe[(kind[fe] == 1).any(axis=1)]
+    g = sp.csr_matrix((np.ones(len(curve)), (curve[:, 0], curve[:, 1])), shape=(nP, nP))
+    return kind, ((g + g.T) > 0).astype(np.float64).tocsr()
+
+
+def _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj, iterations, step, project):
+    """Quality-monotone smoothing sweeps; returns (P, sj, sweeps that moved something)."""
+    import igl
+
+    nP = len(P)
+    g_hex = hexmesh.hex_edges_graph(H, nP)
+    g_surf = hexmesh.edge_graph(Q, hexmesh.QUAD_EDGES, nP)
+    F64 = F.astype(np.int64)
+    E64 = feat_E.astype(np.int64)
+    interior = ~on_surface
+    surf = on_surface & (kind == 0)
+    curve = on_surface & (kind == 1)
+    movable = interior | (project & (surf | curve))
+    done = 0
+    for _ in range(iterations):
+        target = hexmesh.laplacian_targets(P, g_hex)
+        prop = P + step * (target - P)
+        if project and surf.any():
+            nrm = hexmesh.point_normals(P, Q, nP)[surf]
+            d = step * (hexmesh.laplacian_targets(P, g_surf)[surf] - P[surf])
+            d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
+            _, _, C = igl.point_mesh_squared_distance(P[surf] + d, X, F64)
+            prop[surf] = C
+        if project and curve.any():
+            d = step * (hexmesh.laplacian_targets(P, curve_graph)[curve] - P[curve])
+            _, _, C = igl.point_mesh_squared_distance(P[curve] + d, X, E64)
+            prop[curve] = C
+        P, sj, moved = hexmesh.accept_moves(P, H, prop, movable, sj)
+        if moved == 0:
+            break
+        done += 1
+    return P, sj, done

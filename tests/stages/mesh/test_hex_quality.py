@@ -1,0 +1,62 @@
+"""Tests of stages/mesh/hex_quality.py: 8-corner scaled Jacobian and Hausdorff."""
+import numpy as np
+import pytest
+
+from stages.mesh import hex_quality as hq
+
+CUBE = hq.HEX_CORNERS.astype(np.float64)
+ONE = np.arange(8)[None]
+
+
+def test_unit_cube_has_sj_one_at_every_corner():
+    assert np.allclose(hq.corner_jacobians(CUBE, ONE), 1.0, atol=1e-15)
+
+
+def test_box_scaled_and_rotated_keeps_sj_one():
+    c, s = np.cos(0.7), np.sin(0.7)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    P = (CUBE * [3.0, 0.2, 1.5]) @ R.T + 5.0
+    assert hq.scaled_jacobian(P, ONE)[0] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_sheared_hex_is_below_one_and_matches_the_angle():
+    P = CUBE.copy()
+    P[:, 0] += 0.5 * P[:, 2]  # shear x by z: angle between z-edge and x-edge is atan(2)
+    sj = hq.scaled_jacobian(P, ONE)[0]
+    assert sj == pytest.approx(1.0 / np.sqrt(1.25), abs=1e-12)
+    assert sj < 1.0
+
+
+def test_inverted_hex_is_negative():
+    P = CUBE.copy()
+    P[6] = [0.2, 0.2, -0.5]  # pull the top corner below the bottom face
+    assert hq.scaled_jacobian(P, ONE)[0] < 0
+    mirrored = CUBE * [-1, 1, 1]  # a reflected cube: every corner inverted
+    assert np.allclose(hq.corner_jacobians(mirrored, ONE), -1.0)
+
+
+def test_degenerate_edge_counts_as_inverted():
+    P = CUBE.copy()
+    P[1] = P[0]
+    assert hq.scaled_jacobian(P, ONE)[0] == -1.0
+
+
+def test_faces_point_outward():
+    Fq = hq.HEX_FACES
+    centre = CUBE.mean(axis=0)
+    p = CUBE[Fq]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 3] - p[:, 0])
+    assert (np.einsum("ij,ij->i", n, p.mean(axis=1) - centre) > 0).all()
+
+
+def test_hausdorff_of_offset_surfaces():
+    from stages.mesh.shapes import box
+
+    V, F = box((1.0, 1.0, 1.0), edge=0.25)
+    W = V * 1.1  # box() has its min corner at the origin: the far corner moves by 0.1 per axis
+    d = hq.hausdorff_rel(W, F, V, F)
+    diag = np.linalg.norm(V.max(0) - V.min(0))
+    expect = np.abs(W - V).max() * np.sqrt(3) / diag  # the corner moves furthest: along the diagonal
+    assert d == pytest.approx(expect, rel=1e-6)
+    extra = np.vstack([V, [[100.0, 100.0, 100.0]]])  # an unreferenced far vertex is ignored
+    assert hq.hausdorff_rel(extra, F, V, F) == pytest.approx(0.0, abs=1e-12)

@@ -1,0 +1,97 @@
+"""Tests of stages/postprocess.py and stages/mesh/hexmesh.py: padding, monotone smoothing, projection, quality."""
+import numpy as np
+import pytest
+
+from stages.mapback import mapback
+from stages.mesh import hexmesh, shapes
+from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
+from stages.mesh.labels import closest
+from stages.mesh.simplices import face_normals
+from stages.postprocess import postprocess
+from stages.tetrahedralize import tetrahedralize
+from stages.voxelize import voxelize
+from test_mapback import ballish
+
+
+def hexes_of(V, F, h, warp=None):
+    r = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    N, _ = face_normals(r.X, r.F)
+    v = voxelize(r.X, r.T, r.F, closest(N), size=h)
+    X = r.X if warp is None else warp(r.X)
+    return mapback(X, r.T, v.point_tet, v.point_bary, v.H), X, r.F
+
+
+@pytest.fixture(scope="module")
+def box():
+    return hexes_of(*shapes.box((1.0, 0.6, 0.4), edge=0.1), 0.2)
+
+
+@pytest.fixture(scope="module")
+def curved():
+    return hexes_of(*shapes.box((1.0, 1.0, 1.0), edge=0.125), 1 / 6, warp=ballish)
+
+
+def test_box_without_padding_stays_exact(box):
+    m, X, F = box
+    p = postprocess(m.P, m.H, X, F, padding=False)
+    assert p.metrics.hex.count == 30 and p.metrics.padding_hexes == 0
+    assert np.allclose(p.sj, 1.0) and p.metrics.hex.min_scaled_jacobian == pytest.approx(1.0)
+    assert p.metrics.hex.hausdorff_rel < 1e-12
+    assert np.abs(p.P - m.P).max() < 1e-12  # a perfect grid is a fixed point of the smoothing
+
+
+def test_box_with_padding_keeps_high_quality(box):
+    m, X, F = box
+    p = postprocess(m.P, m.H, X, F, padding=True)
+    nq = len(hexmesh.boundary_quads(m.H)[0])
+    assert p.metrics.padding_hexes == nq and p.metrics.hex.count == 30 + nq
+    assert p.metrics.hex.inverted == 0
+    # the mitred layer at a box corner is a cube corner cut at 45 degrees: SJ 1/sqrt(3) there
+    assert p.metrics.hex.min_scaled_jacobian >= 0.55
+    assert p.metrics.hex.hausdorff_rel < 1e-9  # the new boundary is the old one, on the box
+
+
+def test_curved_fake_polycube(curved):
+    m, X, F = curved
+    for padding in (False, True):
+        p = postprocess(m.P, m.H, X, F, padding=padding)
+        q = p.metrics.hex
+        assert q.inverted == 0
+        assert q.min_scaled_jacobian >= 0.6  # measured 0.87 (no padding), 0.70 (padding); raw 0.74
+        assert q.hausdorff_rel < 0.01  # measured 3.5e-3: the hex quads chord the curved surface
+        if not padding:
+            assert q.min_scaled_jacobian >= m.metrics.min_sj - 1e-12  # never worse than the input
+        assert np.allclose(scaled_jacobian(p.P, p.H), p.sj)
+
+
+def test_smoothing_never_lowers_the_minimum(curved):
+    m, X, F = curved
+    p = postprocess(m.P, m.H, X, F, padding=False, untangle=False, smoothing_iterations=5)
+    assert p.metrics.hex.min_scaled_jacobian >= m.metrics.min_sj - 1e-12
+    assert p.metrics.untangled is False
+
+
+def test_accept_moves_rejects_an_inverting_move():
+    P = HEX_CORNERS.astype(float)
+    H = np.arange(8)[None]
+    prop = P.copy()
+    prop[6] = [0.2, 0.2, -0.5]
+    out, sj, moved = hexmesh.accept_moves(P, H, prop, np.ones(8, dtype=bool))
+    assert moved == 0 and np.array_equal(out, P) and sj[0] == 1.0
+
+
+def test_pillow_adds_one_positive_hex_per_boundary_quad():
+    P = HEX_CORNERS.astype(float)
+    H = np.arange(8, dtype=np.int32)[None]
+    P2, H2, n = hexmesh.pillow(P, H, offset=0.2)
+    assert n == 6 and len(H2) == 7 and len(P2) == 16
+    sj = scaled_jacobian(P2, H2)
+    assert (sj > 0).all()
+    assert np.allclose(P2[:8], 0.5 + (P - 0.5) * 0.6)  # mitred: every face moves in by 0.2
+
+
+def test_inputs_are_not_mutated(curved):
+    m, X, F = curved
+    P0, H0, X0 = m.P.copy(), m.H.copy(), X.copy()
+    postprocess(m.P, m.H, X, F, smoothing_iterations=2)
+    assert np.array_equal(P0, m.P) and np.array_equal(H0, m.H) and np.array_equal(X0, X)
