@@ -17,6 +17,7 @@ the bbox diagonal of the input surface.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from .mesh import hexmesh
 from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
 from .mesh.simplices import face_normals
 
-VERSION = 1
+VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class HexQuality:
 class PostprocessMetrics:
     hex: HexQuality
     padding_hexes: int
+    padding_applied: bool       # with padding="auto": the padded mesh had the better quality
     smoothing_iterations_done: int
     untangled: bool             # the untangler's result was kept
     input_min_scaled_jacobian: float
@@ -63,7 +65,7 @@ def postprocess(
     X,
     F,
     *,
-    padding: bool = True,
+    padding: Literal["auto", "on", "off"] = "auto",
     padding_offset: float = 0.3,
     smoothing: bool = True,
     smoothing_iterations: int = 10,
@@ -86,8 +88,10 @@ def postprocess(
         Input tet vertices (only those referenced by F are used).
     F : (nF, 3) int32
         Input boundary surface, outward.
-    padding : bool
-        Add one pillow layer under the boundary.
+    padding : {'auto', 'on', 'off'}
+        One pillow layer under the boundary: 'on' always, 'off' never, 'auto' finishes the mesh both
+        ways and keeps the one with the higher min scaled Jacobian (then mean), because padding helps
+        where polycube edges land on smooth surface regions and costs quality on axis-aligned parts.
     padding_offset : float
         Inward offset of the old boundary, relative to its local mean edge length.
     smoothing : bool
@@ -113,30 +117,52 @@ def postprocess(
     H = checks.as_simplices(H, 8, len(P), name="H")
     X = checks.as_points(X, name="X")
     F = checks.as_simplices(F, 3, len(X), name="F")
+    if padding not in ("auto", "on", "off"):
+        raise ValueError(f"padding must be one of {{'auto', 'on', 'off'}}, got {padding!r}.")
+    sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
+    cos_feat = np.cos(np.radians(feature_angle_deg))
+    feat_E = _input_feature_edges(X, F, cos_feat)
+    options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
+                   untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
+                   project=project, cos_feat=cos_feat, feat_E=feat_E)
+    candidates = []
+    if padding in ("auto", "off"):
+        candidates.append(_finish(P, H, X, F, 0, **options))
+    if padding in ("auto", "on"):
+        Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
+        candidates.append(_finish(Pp, Hp, X, F, n_pad, **options))
+    best = max(candidates, key=lambda c: (c["quality"].inverted == 0, c["quality"].min_scaled_jacobian,
+                                          c["quality"].mean_scaled_jacobian))
+    metrics = PostprocessMetrics(
+        hex=best["quality"],
+        padding_hexes=int(best["n_pad"]),
+        padding_applied=best["n_pad"] > 0,
+        smoothing_iterations_done=int(best["done"]),
+        untangled=bool(best["untangled"]),
+        input_min_scaled_jacobian=sj_in,
+        n_feature_points=int(np.sum(best["kind"] == 1)),
+        n_corner_points=int(np.sum(best["kind"] == 2)),
+    )
+    return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
+                             sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
+            untangle_iterations, project, cos_feat, feat_E):
+    """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
     sj = scaled_jacobian(P, H)
-    sj_in = float(sj.min()) if len(sj) else 0.0
-    n_pad = 0
-    if padding:
-        P, H, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
-        sj = scaled_jacobian(P, H)
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
     on_surface[Q.ravel()] = True
-
     untangled = False
     if untangle and len(H):
         P, sj, untangled = _untangle(P, H, sj, on_surface, untangle_rounds, untangle_iterations)
-
-    cos_feat = np.cos(np.radians(feature_angle_deg))
-    feat_E = _input_feature_edges(X, F, cos_feat)
     kind, curve_graph = _classify_boundary(P, Q, X, feat_E, cos_feat)
     done = 0
     if smoothing:
         P, sj, done = _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj,
                               smoothing_iterations, smoothing_step, project)
-
-    Tq = quads_to_triangles(Q)
-    haus = hausdorff_rel(P, Tq, X, F) if len(Q) else 0.0
+    haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     quality = HexQuality(
         count=len(H),
         min_scaled_jacobian=float(sj.min()) if len(sj) else 0.0,
@@ -145,17 +171,7 @@ def postprocess(
         below_0_2=int(np.sum(sj < 0.2)),
         hausdorff_rel=float(haus),
     )
-    metrics = PostprocessMetrics(
-        hex=quality,
-        padding_hexes=int(n_pad),
-        smoothing_iterations_done=int(done),
-        untangled=bool(untangled),
-        input_min_scaled_jacobian=sj_in,
-        n_feature_points=int(np.sum(kind == 1)),
-        n_corner_points=int(np.sum(kind == 2)),
-    )
-    return PostprocessResult(P=np.ascontiguousarray(P), H=np.ascontiguousarray(H, dtype=np.int32),
-                             sj=np.ascontiguousarray(sj), metrics=metrics)
+    return dict(P=P, H=H, sj=sj, quality=quality, n_pad=n_pad, done=done, untangled=untangled, kind=kind)
 
 
 def _untangle(P, H, sj, fixed, rounds, iterations):

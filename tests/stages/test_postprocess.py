@@ -33,7 +33,7 @@ def curved():
 
 def test_box_without_padding_stays_exact(box):
     m, X, F = box
-    p = postprocess(m.P, m.H, X, F, padding=False)
+    p = postprocess(m.P, m.H, X, F, padding="off")
     assert p.metrics.hex.count == 30 and p.metrics.padding_hexes == 0
     assert np.allclose(p.sj, 1.0) and p.metrics.hex.min_scaled_jacobian == pytest.approx(1.0)
     assert p.metrics.hex.hausdorff_rel < 1e-12
@@ -42,7 +42,7 @@ def test_box_without_padding_stays_exact(box):
 
 def test_box_with_padding_keeps_high_quality(box):
     m, X, F = box
-    p = postprocess(m.P, m.H, X, F, padding=True)
+    p = postprocess(m.P, m.H, X, F, padding="on")
     nq = len(hexmesh.boundary_quads(m.H)[0])
     assert p.metrics.padding_hexes == nq and p.metrics.hex.count == 30 + nq
     assert p.metrics.hex.inverted == 0
@@ -53,20 +53,30 @@ def test_box_with_padding_keeps_high_quality(box):
 
 def test_curved_fake_polycube(curved):
     m, X, F = curved
-    for padding in (False, True):
+    for padding in ("off", "on"):
         p = postprocess(m.P, m.H, X, F, padding=padding)
         q = p.metrics.hex
         assert q.inverted == 0
         assert q.min_scaled_jacobian >= 0.6  # measured 0.87 (no padding), 0.70 (padding); raw 0.74
         assert q.hausdorff_rel < 0.01  # measured 3.5e-3: the hex quads chord the curved surface
-        if not padding:
+        if padding == "off":
             assert q.min_scaled_jacobian >= m.metrics.min_sj - 1e-12  # never worse than the input
         assert np.allclose(scaled_jacobian(p.P, p.H), p.sj)
 
 
+def test_auto_padding_keeps_the_better_mesh(box, curved):
+    m, X, F = box
+    p = postprocess(m.P, m.H, X, F, padding="auto")
+    assert not p.metrics.padding_applied and p.metrics.hex.min_scaled_jacobian == pytest.approx(1.0)
+    m, X, F = curved
+    auto = postprocess(m.P, m.H, X, F, padding="auto").metrics.hex
+    best = max(postprocess(m.P, m.H, X, F, padding=pad).metrics.hex.min_scaled_jacobian for pad in ("off", "on"))
+    assert auto.min_scaled_jacobian == pytest.approx(best)
+
+
 def test_smoothing_never_lowers_the_minimum(curved):
     m, X, F = curved
-    p = postprocess(m.P, m.H, X, F, padding=False, untangle=False, smoothing_iterations=5)
+    p = postprocess(m.P, m.H, X, F, padding="off", untangle=False, smoothing_iterations=5)
     assert p.metrics.hex.min_scaled_jacobian >= m.metrics.min_sj - 1e-12
     assert p.metrics.untangled is False
 
