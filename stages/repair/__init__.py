@@ -1,0 +1,211 @@
+"""Label repair with steps (Sokolov & Ray 2015) on the boundary surface of a tet mesh (algorithm.md §3-4).
+
+A locally valid polycube labelling can still be impossible to realise: a ring whose top descends all
+the way around has a wall whose top and bottom are the same chart. Per axis d, an LP decides whether
+the faces labelled ±d can all be flat while every other face keeps a positive extent along e_d
+(:mod:`._axis_lp`); where it cannot, the LP's slack says where the height must jump, and a band of
+faces there is relabelled as a new wall: a step (:mod:`._bands`). Steps are the only edit, besides the
+local cleanup and the separation of opposite labels (:mod:`._opposite`), so the repaired labelling stays
+close to the input (:mod:`._loop`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mesh import checks, strict
+from ..mesh.errors import RepairInfeasibleError, first
+from ..mesh.labels import NAMES
+from ..mesh.validity import LabelingReport, check_labeling
+from . import _loop, _surface
+from ._axis_lp import horizontal_classes
+from ._quick_polycube import quick_polycube
+from ._witness import ascending_loops
+
+VERSION = 1
+
+__all__ = ["repair", "RepairResult", "RepairMetrics", "VERSION"]
+
+
+@dataclass(frozen=True)
+class RepairMetrics:
+    enabled: bool
+    infeasible_axes_before: list       # axes (0..2) whose feasibility LP fails on the input labelling
+    infeasible_axes_after: list        # the same on the result (empty when repaired)
+    steps_inserted: int
+    triangles_relabeled: int           # faces whose label differs from the input
+    rounds: int
+    lp_s: float                        # seconds inside HiGHS (a figure of the algorithm, not a stage timing)
+    lp_retries: int                    # HiGHS status-4 retries with another method
+    lp_disagreements: int              # slack LP feasible although the feasibility LP was not (tolerance)
+    opposite_bands: int
+    cleanup_changed: int               # faces relabelled by the local cleanup
+    stopped_by_guard: bool             # a labelling signature repeated
+    quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result
+    converged: bool                    # every axis feasible and the labelling strictly valid
+    labeling: LabelingReport           # validity of the result (on Y)
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    L: np.ndarray             # (nF,) int8 repaired labels
+    step_faces: np.ndarray    # (Σ k_s,) int32 faces of all steps, step after step
+    step_ptr: np.ndarray      # (nS + 1,) int32 CSR offsets into step_faces
+    step_axis: np.ndarray     # (nS,) int8 LP dimension d of every step
+    step_label: np.ndarray    # (nS,) int8 wall label given to the band
+    step_height: np.ndarray   # (nS,) float64 jump height gamma (in the reference geometry)
+    step_round: np.ndarray    # (nS,) int32 round that inserted it
+    metrics: RepairMetrics
+
+
+def repair(
+    X,
+    F,
+    L,
+    Y,
+    *,
+    enabled: bool = True,
+    max_rounds: int = 6,
+    cleanup: bool = True,
+    W: float = 1e4,
+    eta: float = 0.05,
+    beta: float = 1.0,
+    tau_rel: float = 1e-7,
+    tie_break: float = 0.1,
+    max_rings: int = 3,
+    max_chart_fraction: float = 0.3,
+) -> RepairResult:
+    """Make every axis of the labelling ``L`` feasible by inserting steps (Sokolov-Ray).
+
+    Parameters
+    ----------
+    X : (nX, 3) float64
+        Tet-mesh vertices (rest positions); only the vertices used by ``F`` matter.
+    F : (nF, 3) int32
+        Boundary triangles into X, closed and outward.
+    L : (nF,) int8
+        Input labels 0..5 (from the label stage).
+    Y : (nX, 3) float64
+        Deformed positions of X (the rotation-driven deformation): the first reference geometry.
+    enabled : bool
+        False returns ``L`` unchanged, still reporting ``infeasible_axes_before``.
+    max_rounds : int
+        Bound on the outer rounds (cleanup, opposite bands, LPs, steps).
+    cleanup : bool
+        Run the local cleanup (spikes, islands) at the start of every round.
+    W : float
+        Cost of a height jump per unit cut length (Sokolov-Ray's 10000).
+    eta : float
+        Walls with 1 - (n . e_d)^2 < eta in G carry no constraint (nearly horizontal).
+    beta : float
+        Minimum height growth rate on walls.
+    tau_rel : float
+        An axis is infeasible when its slack exceeds ``tau_rel`` x bbox diagonal x mean edge length.
+    tie_break : float
+        Relative extra jump cost near chart corners (makes the step location unique).
+    max_rings : int
+        Maximum half width of a step band, in mean edge lengths.
+    max_chart_fraction : float
+        A band never covers more than this fraction of its chart's area.
+
+    Returns
+    -------
+    RepairResult
+
+    Raises
+    ------
+    RepairInfeasibleError
+        (``enabled`` only) when some axis is still infeasible after the rounds: carries ``axes`` and the
+        ``witness_faces`` of an ascending loop. A labelling that is feasible but not strictly valid is
+        returned with ``converged = False`` (the polycube stage can still deform it).
+
+    References
+    ----------
+    Sokolov & Ray, "Fixing normal constraints for generation of polycubes", 2015, §6-§8, Algorithm 1;
+    algorithm.md §3, §4.
+    """
+    X = checks.as_points(X, name="X")
+    Y = checks.as_points(Y, name="Y")
+    F = checks.as_simplices(F, 3, len(X), name="F")
+    L = checks.as_labels(L, len(F), name="L")
+    if Y.shape != X.shape:
+        raise checks.InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
+    checks.require_closed_manifold(F, name="F")
+    surf, _ = _surface.compact(X, F)
+    Ys = Y[surf.vert]
+    opt = _loop.Options(max_rounds=max_rounds, W=W, eta=eta, beta=beta, tau_rel=tau_rel, tie_break=tie_break,
+                        max_rings=max_rings, max_chart_fraction=max_chart_fraction, cleanup=cleanup)
+    if enabled:
+        out = _loop.run(surf, Ys, L, opt)
+    else:
+        out = _loop.Outcome(L=L.copy(), G=Ys)
+        out.infeasible_before = _loop.infeasible_axes(Ys, surf.F, L, opt, out)
+        out.infeasible_after = list(out.infeasible_before)
+    if enabled and out.infeasible_after:
+        raise _infeasible_error(surf, Ys, out)
+    report = check_labeling(Ys, surf.F, out.L)
+    flipped = quick_polycube(Ys, surf.F, out.L).n_flipped
+    result = _result(out, L, report, flipped, enabled)
+    if strict.ON:
+        _check_result(result, len(F))
+    return result
+
+
+def _result(out, L0, report, flipped, enabled) -> RepairResult:
+    faces = [np.asarray(f, dtype=np.int32) for _, f, _ in out.steps]
+    ptr = np.zeros(len(faces) + 1, dtype=np.int32)
+    ptr[1:] = np.cumsum([len(f) for f in faces])
+    metrics = RepairMetrics(
+        enabled=bool(enabled),
+        infeasible_axes_before=[int(d) for d in out.infeasible_before],
+        infeasible_axes_after=[int(d) for d in out.infeasible_after],
+        steps_inserted=len(faces),
+        triangles_relabeled=int((out.L != L0).sum()),
+        rounds=int(out.rounds),
+        lp_s=float(out.lp_s),
+        lp_retries=int(out.lp_retries),
+        lp_disagreements=int(out.lp_disagreements),
+        opposite_bands=int(out.opposite_bands),
+        cleanup_changed=int(out.cleanup_changed),
+        stopped_by_guard=bool(out.stopped_by_guard),
+        quick_polycube_flipped=int(flipped),
+        converged=bool(enabled and not out.infeasible_after and report.valid),
+        labeling=report,
+    )
+    return RepairResult(
+        L=np.ascontiguousarray(out.L, dtype=np.int8),
+        step_faces=np.concatenate(faces).astype(np.int32) if faces else np.zeros(0, np.int32),
+        step_ptr=ptr,
+        step_axis=np.array([s.axis for s, _, _ in out.steps], dtype=np.int8),
+        step_label=np.array([s.label for s, _, _ in out.steps], dtype=np.int8),
+        step_height=np.array([s.height for s, _, _ in out.steps], dtype=np.float64),
+        step_round=np.array([r for _, _, r in out.steps], dtype=np.int32),
+        metrics=metrics,
+    )
+
+
+def _infeasible_error(surf, Ys, out) -> RepairInfeasibleError:
+    """RepairInfeasibleError naming the axes, the horizontal charts on ascending loops and the witness."""
+    parts, witness = [], []
+    for d in out.infeasible_after:
+        w = ascending_loops(Ys, surf.F, out.L, d, ell=surf.ell)
+        witness.extend(w.horizontal_faces.tolist())
+        _, cls = horizontal_classes(surf.F, out.L, d, surf.nV)
+        loop_labels = sorted({NAMES[x] for x in out.L[w.horizontal_faces].tolist()})
+        parts.append(f"{'XYZ'[d]} ({w.n_loops} ascending loops through {len(w.horizontal_faces)} faces of "
+                     f"{loop_labels} charts, first faces {first(w.horizontal_faces)})")
+    return RepairInfeasibleError(
+        f"L stays infeasible after {out.rounds} rounds and {len(out.steps)} steps along "
+        f"{', '.join(parts)}. Raise repair.max_rounds, fix the labelling there, or run with repair.enabled = false "
+        "to see the unrepaired result.",
+        axes=out.infeasible_after,
+        witness_faces=witness,
+    )
+
+
+def _check_result(r: RepairResult, nF: int):
+    """Strict-mode postconditions: shapes, dtypes and step arrays consistent with L."""
+    assert r.L.shape == (nF,) and r.L.dtype == np.int8
+    assert r.step_ptr[-1] == len(r.step_faces) and len(r.step_ptr) == len(r.step_axis) + 1
+    assert ((r.step_label // 2) != r.step_axis).all(), "a step band must be a wall of its LP axis"

@@ -1,0 +1,222 @@
+"""Per-axis Sokolov-Ray LP on a labelled triangle surface (algorithm.md §4.3-4.4).
+
+For the LP dimension d, faces labelled ±d are *horizontal* (their vertices should share one height
+per chart) and the others are *walls* (the height must increase along e_d at a positive rate, in the
+reference geometry G). Two problems are built from the same wall rows:
+
+* :func:`feasibility` (zero objective, g = 0): the vertices of every horizontal chart are merged into
+  one unknown, so the LP has one column per chart plus one per wall-interior vertex. Infeasible
+  (HiGHS status 2) iff no fold-over-free height function aligns the labels (Sokolov-Ray §6).
+* :func:`slack_lp` (always feasible): every edge of the horizontal faces in ``free`` gets an L1 slack
+  of weight W * length; the optimum says where the height *must* jump (the step-placement LP of
+  Sokolov-Ray §7). Infeasible iff the weighted slack exceeds tau.
+
+Wall rows are ``2A_t grad_t h . e_d >= 2A_t beta |P_t e_d|^2``; multiplying by 2A_t makes the
+coefficients ``(n_t x (p_{k+2} - p_{k+1}))_d``, O(edge length), which keeps HiGHS stable on
+near-degenerate faces (prototype, §4.8).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from ..mesh import labels, union_find
+from ..mesh.errors import StageFailedError
+from ..mesh.simplices import face_normals
+
+#: methods tried in order when HiGHS reports a numerical failure (status 4)
+_METHODS = ("highs-ds", "highs", "highs-ipm")
+
+
+@dataclass(frozen=True)
+class WallRows:
+    """Monotone-wall constraints of one dimension: ``coef @ h[F[faces]] >= rhs`` per row."""
+
+    faces: np.ndarray      # (nR,) int32 wall faces with a constraint
+    coef: np.ndarray       # (nR, 3) float64 coefficients of the three vertices
+    rhs: np.ndarray        # (nR,) float64
+    n_degenerate: int      # walls skipped: tiny area or normal against the label in G
+    n_transition: int      # walls skipped: nearly horizontal in G (pi < eta)
+
+
+@dataclass(frozen=True)
+class Solve:
+    """Outcome of one HiGHS call (after retries)."""
+
+    x: np.ndarray | None
+    status: int
+    method: str
+    retries: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class SlackLP:
+    """Result of :func:`slack_lp` for dimension ``axis``.
+
+    h : (nV,) heights; faces : (nS,) int32 free horizontal faces; tv : (nS,) their slack
+    A |grad h|_1 (height x cut length); slack : tv.sum(); feasible : slack <= tau.
+    """
+
+    axis: int
+    h: np.ndarray
+    faces: np.ndarray
+    tv: np.ndarray
+    slack: float
+    tau: float
+    feasible: bool
+    solve: Solve
+
+
+def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: float = 1e-10) -> WallRows:
+    """Rows of the monotone-wall inequality for every usable wall face of dimension ``d`` in G."""
+    N, A = face_normals(G, F)
+    wall = labels.axis(L) != d
+    pi = 1.0 - N[:, d] ** 2
+    tiny = A <= area_rel * max(float(A.mean()), 1e-300)
+    against = labels.fidelity(N, L) <= 0
+    degenerate = wall & (tiny | against)
+    transition = wall & ~degenerate & (pi < eta)
+    use = np.flatnonzero(wall & ~degenerate & ~transition).astype(np.int32)
+    coef = scaled_gradients(G, F[use])[:, :, d]
+    rhs = 2.0 * A[use] * beta * pi[use]
+    return WallRows(use, coef, rhs, int(degenerate.sum()), int(transition.sum()))
+
+
+def horizontal_classes(F, L, d, nV, faces=None):
+    """Merge the vertices of horizontal faces (all of them, or the mask ``faces``): (k, cls (nV,))."""
+    hor = labels.axis(L) == d if faces is None else faces
+    tri = F[hor]
+    pairs = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]]])
+    return union_find.classes(nV, pairs)
+
+
+def _solve(c, A_ub, b_ub, A_eq, b_eq, bounds, *, allow_infeasible: bool) -> Solve:
+    """linprog with the dual simplex first; status 4 (numerical) retries with the next method."""
+    t0 = time.perf_counter()
+    for retries, method in enumerate(_METHODS):
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method=method)
+        if res.status == 0 or (res.status == 2 and allow_infeasible):
+            return Solve(res.x if res.status == 0 else None, int(res.status), method, retries,
+                         time.perf_counter() - t0)
+        if res.status != 4:
+            break
+    raise StageFailedError(
+        f"repair LP failed: HiGHS status {res.status} ({res.message}) after {retries + 1} methods "
+        f"{list(_METHODS[:retries + 1])}. The reference geometry has near-degenerate walls; refine or clean the mesh."
+    )
+
+
+def _rows_matrix(rows: WallRows, F, cls, k):
+    """(nR, k) CSR matrix of the wall rows on the class unknowns (duplicate classes summed)."""
+    nR = len(rows.faces)
+    r = np.repeat(np.arange(nR), 3)
+    return sp.csr_matrix((rows.coef.ravel(), (r, cls[F[rows.faces]].ravel())), shape=(nR, k))
+
+
+def feasibility(G, F, L, d, **row_options) -> Solve:
+    """Pure feasibility LP of dimension d on merged horizontal-chart unknowns (status 0 or 2)."""
+    rows = wall_rows(G, F, L, d, **row_options)
+    k, cls = horizontal_classes(F, L, d, len(G))
+    if len(rows.faces) == 0:
+        return Solve(np.zeros(k), 0, "trivial", 0, 0.0)
+    M = _rows_matrix(rows, F, cls, k)
+    return _solve(np.zeros(k), -M, -rows.rhs, None, None, (None, None), allow_infeasible=True)
+
+
+def slack_lp(surf, G, L, d, *, free=None, W: float = 1e4, tie_break=None,
+             tau: float, **row_options) -> SlackLP:
+    """Repair LP of dimension d: wall rows + anisotropic L1 slack on the in-plane gradient of ``free`` faces.
+
+    Parameters
+    ----------
+    surf : Surface
+        The surface (F and the rest positions V, used where a horizontal face is degenerate in G).
+    G : (nV, 3) float64
+        Reference geometry; L : (nF,) int8 labels.
+    free : (nF,) bool, optional
+        Horizontal faces that may be non-flat; the other horizontal faces stay exactly flat (their
+        vertices are merged), which shrinks the LP to the conflicting region (§4.9). Default: all.
+    W : float
+        Weight of a jump per unit cut length (Sokolov-Ray's 10000).
+    tie_break : (nF,) float64 in [0, 0.1], optional
+        Relative extra cost per face (epsilon), to make the cut location unique.
+    tau : float
+        Infeasibility threshold on the slack.
+
+    Notes
+    -----
+    The slack of a horizontal face t is ``A_t (|grad h . e_a| + |grad h . e_b|)`` with a, b the two
+    other axes: the total variation of h measured in the L1 norm of the chart plane. It is zero iff the
+    chart is flat, and it makes an axis-aligned cut of length c and height gamma cost gamma c, a
+    diagonal one sqrt(2) gamma c: the LP prefers the cuts that are polycube walls (the per-edge slack
+    of §4.3 instead prefers cuts along the triangulation's diagonals).
+    """
+    F = surf.F
+    nV = len(G)
+    hor = labels.axis(L) == d
+    free = hor if free is None else (free & hor)
+    rows = wall_rows(G, F, L, d, **row_options)
+    k, cls = horizontal_classes(F, L, d, nV, faces=hor & ~free)
+    faces = np.flatnonzero(free).astype(np.int32)
+    nS = len(faces)
+    M = _rows_matrix(rows, F, cls, k)
+    # objective: integrated wall stretch sum A_t grad h . e_d = 1/2 sum_rows coef . h, plus W/2 (1 + eps) |s|
+    c_h = 0.5 * np.asarray(M.sum(axis=0)).ravel()
+    eps = np.zeros(nS) if tie_break is None else tie_break[faces]
+    w = np.tile(0.5 * W * (1.0 + eps), 2)  # two in-plane axes per face
+    c = np.concatenate([c_h, w, w])
+    A_ub = sp.hstack([-M, sp.csr_matrix((M.shape[0], 4 * nS))], format="csr")
+    A_eq = _plane_gradient_rows(surf, G, faces, d, cls, k) if nS else None
+    bounds = np.zeros((k + 4 * nS, 2))
+    bounds[:k] = (-np.inf, np.inf)
+    bounds[k:, 1] = np.inf
+    bounds[_gauge(F, cls, k)] = 0.0
+    sol = _solve(c, A_ub, -rows.rhs, A_eq, np.zeros(2 * nS) if nS else None, bounds, allow_infeasible=False)
+    h = sol.x[:k][cls]
+    s = sol.x[k:].reshape(2, 2 * nS)
+    tv = 0.5 * (s[0] + s[1]).reshape(2, nS).sum(axis=0) if nS else np.zeros(0)
+    slack = float(tv.sum())
+    return SlackLP(d, h, faces, tv, slack, tau, slack <= tau, sol)
+
+
+def scaled_gradients(G, F):
+    """(nF, 3, 3) 2A_t grad phi_k of the three hat functions of every face: n x (p_{k+2} - p_{k+1})."""
+    N, _ = face_normals(G, F)
+    P = G[F]
+    return np.cross(N[:, None, :], np.roll(P, -2, axis=1) - np.roll(P, -1, axis=1))
+
+
+def _plane_gradient_rows(surf, G, faces, d, cls, k, area_rel: float = 1e-10):
+    """Rows ``2A grad h . e_a - s+ + s- = 0`` for the two in-plane axes a of every face (rest geometry
+    where the face is degenerate in G, so that flatness is still imposed there)."""
+    F = surf.F[faces]
+    _, A = face_normals(G, F)
+    Gt = np.where((A <= area_rel * max(float(A.mean()), 1e-300))[:, None, None], surf.V[F], G[F])
+    grad = scaled_gradients(Gt.reshape(-1, 3), np.arange(3 * len(F)).reshape(-1, 3))
+    nS = len(faces)
+    blocks = []
+    for i, a in enumerate(x for x in range(3) if x != d):
+        r = i * nS + np.arange(nS)
+        blocks.append((np.repeat(r, 3), cls[F].ravel(), grad[:, :, a].ravel()))
+    rr = np.concatenate([b[0] for b in blocks])
+    cc = np.concatenate([b[1] for b in blocks])
+    vv = np.concatenate([b[2] for b in blocks])
+    rs = np.arange(2 * nS)
+    rows = np.concatenate([rr, rs, rs])
+    cols = np.concatenate([cc, k + rs, k + 2 * nS + rs])
+    vals = np.concatenate([vv, -np.ones(2 * nS), np.ones(2 * nS)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(2 * nS, k + 4 * nS))
+
+
+def _gauge(F, cls, k):
+    """One class id per connected component of the surface (the class of its first vertex)."""
+    nV = len(cls)
+    pairs = np.concatenate([F[:, [0, 1]], F[:, [1, 2]]])
+    _, comp = union_find.classes(nV, pairs)
+    first_vertex = np.unique(comp, return_index=True)[1]
+    return np.unique(cls[first_vertex])

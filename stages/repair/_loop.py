@@ -1,0 +1,131 @@
+"""Outer loop of the label repair (algorithm.md §4.7; Sokolov-Ray Algorithm 1) on a surface (V, F, L).
+
+round: local cleanup -> opposite-label bands -> per-axis feasibility LP (merged chart unknowns, the fast
+path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack LP, one step per
+horizontal chart, fast-polycube update of the reference geometry G -> repeat. Stops when every axis is
+feasible, after ``max_rounds`` rounds, or when a (charts, boundaries, corners, invalidity) signature
+repeats (validity-first's guard against cycling).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..mesh.label_cleanup import cleanup, invalidity_count
+from ..mesh.labeling_graph import labeling_graph
+from . import _axis_lp, _bands, _opposite
+from ._quick_polycube import quick_polycube
+from ._surface import Surface
+
+
+@dataclass(frozen=True)
+class Options:
+    """Knobs of the loop (the public function's keyword arguments, bundled)."""
+
+    max_rounds: int = 6
+    W: float = 1e4
+    eta: float = 0.05
+    beta: float = 1.0
+    tau_rel: float = 1e-7
+    tie_break: float = 0.1
+    max_rings: int = 3
+    max_chart_fraction: float = 0.3
+    cleanup: bool = True
+
+
+@dataclass
+class Outcome:
+    """What the loop did (mutable while it runs)."""
+
+    L: np.ndarray
+    G: np.ndarray
+    steps: list = field(default_factory=list)      # (Step, faces, round)
+    infeasible_before: list = field(default_factory=list)
+    infeasible_after: list = field(default_factory=list)
+    rounds: int = 0
+    lp_s: float = 0.0
+    lp_retries: int = 0
+    lp_disagreements: int = 0
+    opposite_bands: int = 0
+    cleanup_changed: int = 0
+    stopped_by_guard: bool = False
+
+
+def infeasible_axes(G, F, L, opt: Options, out: Outcome):
+    """Axes whose feasibility LP (merged horizontal-chart unknowns) is infeasible in G."""
+    bad = []
+    for d in range(3):
+        sol = _axis_lp.feasibility(G, F, L, d, eta=opt.eta, beta=opt.beta)
+        out.lp_s += sol.seconds
+        out.lp_retries += sol.retries
+        if sol.status == 2:
+            bad.append(d)
+    return bad
+
+
+def run(surf: Surface, Y, L, opt: Options) -> Outcome:
+    """Repair ``L`` on ``surf`` with the deformed positions ``Y`` (nV, 3) as first reference geometry."""
+    F, TT = surf.F, surf.TT
+    tau = opt.tau_rel * surf.diag * surf.ell
+
+    def invalidity(Lx):
+        return invalidity_count(Y, F, Lx, TT)[0]
+
+    out = Outcome(L=L.copy(), G=Y)
+    out.infeasible_before = infeasible_axes(Y, F, L, opt, out)
+    seen = set()
+    order_shift = 0
+    for rnd in range(opt.max_rounds):
+        if opt.cleanup:
+            Lc, _ = cleanup(Y, F, out.L, TT=TT)
+            out.cleanup_changed += int((Lc != out.L).sum())
+            if (Lc != out.L).any():
+                out.G = quick_polycube(Y, F, Lc).P if out.steps else out.G
+            out.L = Lc
+        Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
+        if n_bands:
+            out.opposite_bands += n_bands
+            out.L = Lo
+            out.G = quick_polycube(Y, F, out.L).P
+        untouched = rnd == 0 and out.G is Y and np.array_equal(out.L, L)
+        bad = list(out.infeasible_before) if untouched else infeasible_axes(out.G, F, out.L, opt, out)
+        out.rounds = rnd + 1
+        if not bad:
+            out.infeasible_after = []
+            return out
+        g = labeling_graph(Y, F, out.L, TT=TT)
+        sig = (g.n_charts, g.n_boundaries, g.n_corners, invalidity(out.L), tuple(bad))
+        if sig in seen:
+            out.stopped_by_guard = True
+            break
+        seen.add(sig)
+        bad = bad[order_shift % len(bad):] + bad[:order_shift % len(bad)]
+        inserted = 0
+        for d in bad:
+            inserted += _step_axis(surf, Y, d, opt, tau, out, rnd, invalidity)
+        if inserted == 0:
+            order_shift += 1  # deadlock: another axis first next round (Sokolov-Ray §10.3)
+    out.infeasible_after = infeasible_axes(out.G, F, out.L, opt, out)
+    return out
+
+
+def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:
+    """Slack LP of axis d in the current G, then one step per horizontal chart; returns #steps."""
+    F = surf.F
+    g = labeling_graph(Y, F, out.L, TT=surf.TT)
+    eps = _bands.placement_tie_break(surf, g.facet2chart, g.corners, eps=opt.tie_break)
+    lp = _axis_lp.slack_lp(surf, out.G, out.L, d, W=opt.W, tie_break=eps, tau=tau, eta=opt.eta, beta=opt.beta)
+    out.lp_s += lp.solve.seconds
+    out.lp_retries += lp.solve.retries
+    if lp.feasible:
+        out.lp_disagreements += 1  # the feasibility LP said infeasible: tolerance trouble
+        return 0
+    steps = _bands.propose_steps(surf, out.G, out.L, lp, max_rings=opt.max_rings,
+                                 max_chart_fraction=opt.max_chart_fraction)
+    if not steps:
+        return 0
+    out.L, placed = _bands.place_steps(out.L, steps, invalidity)
+    out.steps.extend((s, f, rnd) for s, f in zip(steps, placed))
+    out.G = quick_polycube(Y, F, out.L).P
+    return len(steps)

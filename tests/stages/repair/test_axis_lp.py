@@ -1,0 +1,80 @@
+"""Per-axis feasibility and slack LPs (stages/repair/_axis_lp.py, algorithm.md §4.3-4.4, tests T1, T2, T10)."""
+import numpy as np
+import pytest
+
+from stages.mesh import labels, shapes
+from stages.mesh.simplices import face_normals
+from stages.repair import _axis_lp, _surface
+
+
+def setup(V, F, L=None):
+    L = labels.closest(face_normals(V, F)[0]) if L is None else L
+    s = _surface.surface(V, F)
+    return s, L, 1e-7 * s.diag * s.ell
+
+
+@pytest.mark.parametrize("shape", ["box", "l_block", "staircase"])
+def test_polycubes_are_feasible_with_zero_slack(shape):  # T1, T2
+    V, F = getattr(shapes, shape)()
+    s, L, tau = setup(V, F)
+    for d in range(3):
+        assert _axis_lp.feasibility(V, F, L, d).status == 0
+        lp = _axis_lp.slack_lp(s, V, L, d, tau=tau)
+        assert lp.feasible and lp.slack <= tau
+
+
+def test_ring_with_step_is_infeasible_in_z_only():  # T3 (before)
+    V, F = shapes.square_ring()
+    s, L, tau = setup(V, F)
+    status = [_axis_lp.feasibility(V, F, L, d).status for d in range(3)]
+    assert status == [0, 0, 2]
+    lp = _axis_lp.slack_lp(s, V, L, 2, tau=tau)
+    # the jump is the step height 0.3 across a cut of the ring's width 1 (L1 length of an axis cut)
+    assert lp.slack == pytest.approx(0.3, rel=0.02)
+
+
+@pytest.mark.parametrize("shape", ["box", "square_ring", "screw"])
+def test_feasibility_and_slack_agree(shape):  # cross-check of §4.4
+    V, F = getattr(shapes, shape)()
+    s, L, tau = setup(V, F)
+    for d in range(3):
+        infeasible = _axis_lp.feasibility(V, F, L, d).status == 2
+        assert infeasible == (not _axis_lp.slack_lp(s, V, L, d, tau=tau).feasible)
+
+
+def tied_wall():
+    """One -Y wall triangle (p0, p1 at z = 0, p2 at z = 1) whose three vertices all belong to one +Z chart
+    of four faces, plus a separate -Z triangle that no wall touches."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0, 1], [0, 1, 0], [1, 1, 0],
+                  [5, 5, 0], [6, 5, 0], [5, 6, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 3, 4], [0, 4, 1], [5, 7, 6]], np.int32)
+    L = np.array([3, 4, 4, 4, 4, 5], np.int8)
+    return V, F, L
+
+
+def test_tied_wall_is_infeasible_and_slack_lands_on_its_chart():  # T10
+    V, F, L = tied_wall()
+    s, _, tau = setup(V, F, L)
+    assert _axis_lp.feasibility(V, F, L, 2).status == 2
+    lp = _axis_lp.slack_lp(s, V, L, 2, tau=tau)
+    assert not lp.feasible
+    jumped = lp.faces[lp.tv > 1e-9]
+    assert jumped.size and set(jumped.tolist()) <= {1, 2, 3, 4}  # the +Z chart, never the -Z triangle
+    # the wall must rise at least beta * (wall height) = 1 between its bottom and its apex
+    assert lp.h[2] - max(lp.h[0], lp.h[1]) >= 1.0 - 1e-7
+
+
+def test_tied_wall_other_axes_have_no_horizontal_conflict():
+    V, F, L = tied_wall()
+    for d in (0, 1):
+        assert _axis_lp.feasibility(V, F, L, d).status == 0
+
+
+def test_wall_rows_identity_is_tight():
+    # h = G[:, d] satisfies every wall row with equality (the rows are 2A grad h . e_d >= 2A |P e_d|^2)
+    V, F = shapes.sphere(edge=0.3)
+    L = labels.closest(face_normals(V, F)[0])
+    rows = _axis_lp.wall_rows(V, F, L, 2)
+    lhs = np.einsum("rk,rk->r", rows.coef, V[F[rows.faces], 2])
+    assert np.allclose(lhs, rows.rhs, atol=1e-12)
+    assert rows.n_degenerate == 0

@@ -1,0 +1,228 @@
+"""End-to-end label repair (stages/repair, algorithm.md §4.10 tests T3-T6, T8, T9 + properties)."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from stages.mesh import checks, labels, shapes
+from stages.mesh.errors import NonManifoldError, RepairInfeasibleError
+from stages.mesh.simplices import face_normals
+from stages.mesh.validity import check_labeling
+from stages.repair import repair
+from stages.repair import _axis_lp
+from stages.repair._quick_polycube import quick_polycube
+from stages.tetrahedralize import tetrahedralize
+
+
+@pytest.fixture(scope="module")
+def ring():
+    """Tet boundary of the square ring with its closest-axis labels, and its repair (shared by tests)."""
+    X, F = tets(*shapes.square_ring(edge=0.15))
+    L = closest(X, F)
+    return X, F, L, repair(X, F, L, X)
+
+
+def tets(V, F):
+    r = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    return r.X, r.F
+
+
+def closest(X, F):
+    return labels.closest(face_normals(X, F)[0])
+
+
+def surface_of(X, F):
+    used = np.unique(F)
+    remap = np.full(len(X), -1)
+    remap[used] = np.arange(len(used))
+    return X[used], remap[F].astype(np.int32)
+
+
+def all_feasible(V, F, L):
+    """All three feasibility LPs in the fast polycube of L (the reference geometry after edits)."""
+    G = quick_polycube(V, F, L).P
+    return [_axis_lp.feasibility(G, F, L, d).status for d in range(3)] == [0, 0, 0]
+
+
+def ring_direction_axis(C, outer=3.0, hole=1.0):
+    """Axis the square ring runs along at points C (its straight sides; -1 in the corner squares)."""
+    w = 0.5 * (outer - hole)
+    along_x = (C[:, 0] > w) & (C[:, 0] < w + hole)
+    along_y = (C[:, 1] > w) & (C[:, 1] < w + hole)
+    return np.where(along_x & ~along_y, 0, np.where(along_y & ~along_x, 1, -1))
+
+
+@pytest.mark.parametrize("shape, charts_before", [("square_ring", 11), ("tray", 12)])
+def test_ring_and_tray_get_one_step(shape, charts_before):  # T3, T4
+    X, F = tets(*getattr(shapes, shape)())
+    L = closest(X, F)
+    before = check_labeling(X, F, L)
+    assert before.valid and before.charts == charts_before  # locally valid ...
+    r = repair(X, F, L, X)
+    m = r.metrics
+    assert m.infeasible_axes_before == [2]  # ... but infeasible in Z only
+    assert m.infeasible_axes_after == [] and m.converged
+    assert m.steps_inserted == 1 and r.step_axis.tolist() == [2]
+    band = r.step_faces
+    assert (r.L[band] == r.step_label[0]).all() and (L[band] == 4).all()  # cut into the +Z ramp
+    # the new wall is perpendicular to Z and to the ring where it crosses it (its normal runs along the ring)
+    C = X[F[band]].mean(axis=1)
+    direction = ring_direction_axis(C)
+    assert (direction == labels.axis(r.step_label[0])).mean() > 0.9
+    assert m.labeling.charts == charts_before + 2 and m.labeling.valid
+    V, Fs = surface_of(X, F)
+    assert all_feasible(V, Fs, r.L)
+    assert m.quick_polycube_flipped < 0.01 * len(F)
+    assert m.lp_disagreements == 0 and m.lp_retries == 0
+
+
+def test_screw_gets_a_step_on_each_helical_chart():  # T5
+    X, F = tets(*shapes.screw(turns=2))
+    L = closest(X, F)
+    before = check_labeling(X, F, L)
+    r = repair(X, F, L, X, max_rounds=6)
+    m = r.metrics
+    assert m.infeasible_axes_before == [2]
+    assert m.infeasible_axes_after == [] and m.rounds <= 6
+    V, Fs = surface_of(X, F)
+    assert all_feasible(V, Fs, r.L)
+    # a band on the +Z top and on the -Z bottom of the thread
+    assert {4, 5} <= set(L[r.step_faces].tolist())
+    # the input has two strict corner violations at the thread start (it is only relaxed-valid);
+    # the repair keeps relaxed validity and introduces no chart or boundary violation
+    assert before.valid_relaxed and m.labeling.valid_relaxed
+    assert m.labeling.invalid_charts == 0 and m.labeling.invalid_boundaries == 0
+
+
+def test_noisy_box_is_cleaned_without_steps():  # T6
+    X, F = tets(*shapes.box())
+    L = closest(X, F)
+    rng = np.random.default_rng(7)
+    idx = rng.choice(len(F), int(0.02 * len(F)), replace=False)
+    L[idx] = (L[idx] + rng.integers(1, 6, len(idx))) % 6
+    assert check_labeling(X, F, L).charts > 6
+    r = repair(X, F, L, X)
+    assert r.metrics.steps_inserted == 0
+    assert r.metrics.labeling.charts == 6 and r.metrics.labeling.valid
+    assert r.metrics.infeasible_axes_after == []
+
+
+def test_thin_plate_opposite_labels_are_separated():  # T8
+    X, F = tets(*shapes.thin_plate())
+    L = closest(X, F)
+    L[L == 0] = 5  # +X side strip labelled like the bottom: -Z touches +Z
+    assert check_labeling(X, F, L).invalid_boundaries > 0
+    r = repair(X, F, L, X)
+    assert r.metrics.opposite_bands >= 1
+    assert r.metrics.labeling.valid and r.metrics.labeling.invalid_boundaries == 0
+    assert r.metrics.infeasible_axes_after == []
+
+
+def test_bump_box_stays_valid_and_feasible():  # T9 (the dent moves the +Z/-Y boundary off the edge)
+    X, F = tets(*shapes.bump_box())
+    L = closest(X, F)
+    r = repair(X, F, L, X)
+    assert r.metrics.infeasible_axes_after == []
+    assert r.metrics.labeling.valid and r.metrics.labeling.charts == 6
+    assert r.metrics.labeling.turning_points <= check_labeling(X, F, L).turning_points
+
+
+def test_disabled_reports_but_does_not_edit(ring):
+    X, F, L, _ = ring
+    r = repair(X, F, L, X, enabled=False)
+    assert np.array_equal(r.L, L) and r.L is not L
+    assert r.metrics.infeasible_axes_before == [2] and not r.metrics.converged
+    assert r.step_ptr.tolist() == [0] and r.step_faces.size == 0
+
+
+def test_unrepaired_infeasibility_raises_with_a_witness(ring):
+    X, F, L, _ = ring
+    with pytest.raises(RepairInfeasibleError, match="infeasible after 0 rounds") as info:
+        repair(X, F, L, X, max_rounds=0)
+    assert info.value.axes == [2]
+    assert len(info.value.witness_faces) > 0 and set(L[info.value.witness_faces].tolist()) == {4}
+
+
+def test_inputs_are_not_mutated_and_result_is_deterministic(ring):
+    X, F, L, a = ring
+    X0, F0, L0 = X.copy(), F.copy(), L.copy()
+    b = repair(X, F, L, X)
+    assert np.array_equal(X, X0) and np.array_equal(F, F0) and np.array_equal(L, L0)
+    assert np.array_equal(a.L, b.L) and np.array_equal(a.step_faces, b.step_faces)
+    assert a.L.dtype == np.int8 and a.step_ptr.dtype == np.int32 and a.step_height.dtype == np.float64
+
+
+def test_artifacts(tmp_path, ring):
+    from pipeline.artifacts import repair as artifacts
+
+    X, F, L, r = ring
+    artifacts.write(r, {"X": X, "F": F, "L": L, "Y": X}, tmp_path)
+    steps = json.loads((tmp_path / "steps.json").read_text())
+    assert len(steps) == r.metrics.steps_inserted == 1
+    assert steps[0]["axis"] == 2 and len(steps[0]["triangles"]) == r.step_ptr[1]
+    assert len((tmp_path / "labeling.txt").read_text().split()) == len(F)
+    assert (tmp_path / "repair_before.png").stat().st_size > 0 and (tmp_path / "repair_after.png").stat().st_size > 0
+
+
+# ---------------------------------------------------------------- properties: unions of unit cubes
+
+def cube_union(cells, degrees, axis):
+    """Union of unit cubes at integer ``cells`` (manifold3d), refined to edge <= 0.35, rotated."""
+    import manifold3d as m3d
+    import trimesh
+
+    solid = None
+    for c in cells:
+        cube = m3d.Manifold.cube([1.0, 1.0, 1.0]).translate(list(map(float, c)))
+        solid = cube if solid is None else solid + cube
+    mesh = solid.to_mesh()
+    V, F = np.asarray(mesh.vert_properties[:, :3], float), np.asarray(mesh.tri_verts, np.int64)
+    V, F = trimesh.remesh.subdivide_to_size(V, F, max_edge=0.35)
+    t = trimesh.Trimesh(V, F, process=True)
+    # cells touching along an edge only give a non-manifold union once vertices are merged: skip those
+    try:
+        checks.require_closed_manifold(np.asarray(t.faces, np.int32))
+    except NonManifoldError:
+        assume(False)
+    V, F = shapes.rotated(np.asarray(t.vertices), np.asarray(t.faces, np.int32), axis=axis, degrees=degrees)
+    return V, F
+
+
+@st.composite
+def polycube_animals(draw):
+    """Face-connected sets of 2-6 cells in a 3x3x2 box (genus 0-2 shapes occur)."""
+    n = draw(st.integers(2, 6))
+    cells = [(0, 0, 0)]
+    while len(cells) < n:
+        base = cells[draw(st.integers(0, len(cells) - 1))]
+        step = draw(st.sampled_from([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]))
+        c = tuple(int(np.clip(b + s, 0, 2 if i < 2 else 1)) for i, (b, s) in enumerate(zip(base, step)))
+        if c not in cells:
+            cells.append(c)
+    degrees = draw(st.floats(0.0, 9.5))
+    axis = draw(st.sampled_from([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 2, 0)]))
+    return cells, degrees, axis
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(polycube_animals())
+def test_rotated_cube_unions_are_feasible_and_get_no_steps(sample):
+    V, F = cube_union(*sample)
+    L = closest(V, F)
+    r = repair(V, F, L, V)
+    assert r.metrics.infeasible_axes_before == []
+    assert r.metrics.steps_inserted == 0 and r.metrics.infeasible_axes_after == []
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(polycube_animals(), st.integers(0, 2**16))
+def test_label_noise_on_cube_unions_is_cleaned_without_steps(sample, seed):
+    V, F = cube_union(*sample)
+    L = closest(V, F)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(F), max(1, int(0.01 * len(F))), replace=False)
+    L[idx] = (L[idx] + rng.integers(1, 6, len(idx))) % 6
+    r = repair(V, F, L, V)
+    assert r.metrics.steps_inserted == 0 and r.metrics.infeasible_axes_after == []
