@@ -48,6 +48,10 @@ def _parser():
     k.add_argument("stage", nargs="?", help="only this stage and the ones after it")
     k.add_argument("--out", "-o", required=True, help="run folder")
 
+    from . import bench, report
+
+    report.add_parser(sub)
+    bench.add_parser(sub)
     p.add_argument("--version", action="version", version="hexcube 0.1.0")
     return p
 
@@ -150,7 +154,20 @@ def _cmd_cache(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"run": _cmd_run, "status": _cmd_status, "config": _cmd_config, "cache": _cmd_cache}
+def _cmd_report(args) -> int:
+    from . import report
+
+    return report.command(args)
+
+
+def _cmd_bench(args) -> int:
+    from . import bench
+
+    return bench.command(args)
+
+
+_COMMANDS = {"run": _cmd_run, "status": _cmd_status, "config": _cmd_config, "cache": _cmd_cache,
+             "report": _cmd_report, "bench": _cmd_bench}
 
 
 class _ProgressHooks:

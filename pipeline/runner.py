@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cache, io, registry, reports
+from . import cache, io, registry, report, reports
 from .errors import ConfigError
 from stages.mesh.errors import HexcubeError
 from .files import write_json, write_obj
@@ -81,10 +81,12 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
 
     ``config`` is the validated effective configuration (pipeline.config.load). ``hooks`` may have
     ``start(name)`` and ``end(row)`` methods (progress display). The input is read and validated
-    before anything is written, so a refused input leaves no folder behind.
+    before anything is written, so a refused input leaves no folder behind. A full run (no
+    ``until``/``only``) ends with ``report.html``, also when a stage fails.
     """
     hooks = hooks or _NoHooks()
     chosen, runnable = plan(until, only)
+    full_run = until is None and only is None  # a full run ends with report.html
     hooks.start("input")
     t0 = time.perf_counter()
     inp = io.load_input(source, **config["input"])
@@ -148,6 +150,8 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             # keep what was done and say where it stopped (reports and benchmarks read this)
             write_summary(out, rows, failure={"failed.stage": stage.name, "failed.error": str(exc),
                                               "failed.type": type(exc).__name__})
+            if full_run:
+                report.write_report(out, rows=rows)
             raise
         wall = time.perf_counter() - t0
         res_arrays = _result_arrays(result)
@@ -176,6 +180,8 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         rows.append(row)
         hooks.end(row)
     write_summary(out, rows)
+    if full_run:
+        report.write_report(out, rows=rows)
     return RunResult(out=out, rows=rows)
 
 

@@ -1,0 +1,215 @@
+"""Benchmark batches: two modes sharing cached stages, failure isolation, result files, a real dask cluster."""
+import argparse
+import csv
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from pipeline import bench, registry
+from pipeline.errors import ConfigError
+from pipeline.files import write_obj
+from stages.mesh import shapes
+from stages.mesh.errors import InvalidLabelingError, StageFailedError
+
+VERSION = 1
+CALLS = {"label": 0, "repair": 0, "post": 0}
+
+
+@dataclass(frozen=True)
+class Labeling:
+    charts: int
+    corners: int
+
+
+@dataclass(frozen=True)
+class LabelM:
+    labeling: Labeling
+
+
+@dataclass(frozen=True)
+class RepairM:
+    steps_inserted: int
+    infeasible_axes_before: int
+    infeasible_axes_after: int
+
+
+@dataclass(frozen=True)
+class Hex:
+    count: int
+    min_scaled_jacobian: float
+    mean_scaled_jacobian: float
+    inverted: int
+    below_0_2: int
+    hausdorff_rel: float
+
+
+@dataclass(frozen=True)
+class PostM:
+    hex: Hex
+
+
+@dataclass(frozen=True)
+class R:
+    L: np.ndarray
+    metrics: object
+
+
+def toy_label(V, F):
+    """Fails for a wide model (x extent > 2), like an unlabelable input."""
+    CALLS["label"] += 1
+    if np.ptp(V[:, 0]) > 2.0:
+        raise InvalidLabelingError("L has 1 invalid chart (first: 0); the toy label refuses wide models.")
+    return R(L=np.zeros(len(F), dtype=np.int8), metrics=LabelM(Labeling(6, 8)))
+
+
+def toy_repair(V, L, *, enabled: bool = True, max_rounds: int = 4):
+    """A tall model (z extent > 1.5) needs 2 steps; without repair its labels stay infeasible."""
+    CALLS["repair"] += 1
+    hard = np.ptp(V[:, 2]) > 1.5
+    fixed = enabled and hard
+    L2 = L + (1 if fixed else 0)
+    return R(L=L2.astype(np.int8), metrics=RepairM(2 if fixed else 0, int(hard), int(hard and not fixed)))
+
+
+def toy_post(V, L):
+    CALLS["post"] += 1
+    if np.ptp(V[:, 2]) > 1.5 and not L.any():
+        raise StageFailedError("Xp is inverted: the labelling is infeasible along Z.")
+    return R(L=L, metrics=PostM(Hex(int(len(V)), 0.25 + 0.1 * L.max(), 0.9, 0, 1, 0.003)))
+
+
+def _toy_registry(monkeypatch, with_repair=True):
+    stages = [registry.Stage("label", "test_bench", "toy_label", {"V": "input.V", "F": "input.F"})]
+    if with_repair:
+        stages.append(registry.Stage("repair", "test_bench", "toy_repair", {"V": "input.V", "L": "label.L"}))
+    stages.append(registry.Stage("post", "test_bench", "toy_post",
+                                 {"V": "input.V", "L": ("repair.L" if with_repair else "label.L")}))
+    monkeypatch.setattr(registry, "ALL_STAGES", tuple(stages))
+    monkeypatch.setattr(registry.Stage, "writer", lambda self: None)  # no real artifact writers
+    for k in CALLS:
+        CALLS[k] = 0
+
+
+@pytest.fixture
+def models(tmp_path):
+    d = tmp_path / "models"
+    d.mkdir()
+    for name, size in [("easy", (1.0, 1.0, 1.0)), ("hard", (1.0, 1.0, 2.0)), ("wide", (3.0, 1.0, 1.0))]:
+        V, F = shapes.box(size, edge=0.5)
+        write_obj(d / f"{name}.obj", V, F)
+    return d
+
+
+def _by(res):
+    return {(r["model"], r["mode"]): r for r in res.records}
+
+
+def test_toy_bench_runs_both_modes_and_isolates_failures(monkeypatch, models, tmp_path):
+    _toy_registry(monkeypatch)
+    out = tmp_path / "bench"
+    res = bench.run_bench([models], out=out, workers=0)
+    assert res.modes == ("on", "off") and res.note == ""
+    by = _by(res)
+    assert by["easy", "on"]["success"] and by["easy", "off"]["success"] and by["hard", "on"]["success"]
+    assert by["hard", "off"]["failed_stage"] == "post"
+    assert by["hard", "off"]["failure"].startswith("StageFailedError: Xp is inverted")
+    assert by["wide", "on"]["failed_stage"] == "label"
+    assert by["wide", "on"]["failure"].startswith("InvalidLabelingError: L has 1 invalid chart")
+    assert by["wide", "off"]["failed_stage"] == "label" and "shared stage" in by["wide", "off"]["failure"]
+    # label runs once per model: repair_off starts from repair_on's (hard-linked) input and label folders
+    assert CALLS == {"label": 3, "repair": 4, "post": 4}
+    on, off = out / "easy" / "repair_on" / "01_label", out / "easy" / "repair_off" / "01_label"
+    assert os.path.samefile(on / "result.npz", off / "result.npz")
+    assert by["easy", "off"]["stages_cached"] == 2 and by["easy", "off"]["stages_computed"] == 2
+    assert by["hard", "on"]["summary"]["repair.steps_inserted"] == 2
+    assert all(r["peak_rss_mb"] > 0 for r in res.records if r["stages_computed"])
+    assert (out / "hard" / "repair_off" / "report.html").is_file()
+
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [(r["model"], r["mode"]) for r in rows] == [(m, mode) for m in ("easy", "hard", "wide")
+                                                       for mode in ("on", "off")]
+    assert rows[2]["steps_inserted"] == "2" and rows[2]["hexes"] == "42" and rows[2]["min_sj"] == "0.35"
+    assert {"t_input", "t_label", "t_repair", "t_post", "t_total", "peak_rss_mb"} <= set(rows[0])
+    data = json.loads((out / "results.json").read_text())
+    assert data["meta"]["modes"] == ["on", "off"] and len(data["runs"]) == 6
+    md = (out / "RESULTS.md").read_text()
+    for text in ["## Repair on", "## Repair off", "| model | #tets | #charts | #corners | #steps | #hex | min SJ",
+                 "## With and without repair", "| runs succeeded | 2/3 (67 %) | 1/3 (33 %) |",
+                 "**hard**: succeeds only with repair on", "[easy](easy/repair_on/report.html)",
+                 "![Min scaled Jacobian per model](min_sj.png)", "0.13 \u2013 0.27", "0.887"]:
+        assert text in md, text
+    for png in ("min_sj.png", "success.png", "stage_times.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+
+    again = _by(bench.run_bench([models], out=out, workers=0))     # rerun: finished runs come from the cache
+    assert again["easy", "on"]["stages_computed"] == 0 and again["easy", "off"]["stages_computed"] == 0
+    assert again["hard", "on"]["stages_computed"] == 0
+    assert CALLS == {"label": 4, "repair": 4, "post": 5}            # only the failing stages are retried
+
+
+def test_single_mode_without_a_repair_stage(monkeypatch, models, tmp_path):
+    _toy_registry(monkeypatch, with_repair=False)
+    res = bench.run_bench([models / "easy.obj"], out=tmp_path / "b", workers=0)
+    assert res.modes == ("single",) and "no repair stage" in res.note
+    assert res.records[0]["success"] and (tmp_path / "b" / "easy" / "run" / "summary.json").is_file()
+    assert "no repair stage" in (tmp_path / "b" / "RESULTS.md").read_text()
+
+
+def test_find_models(models, tmp_path):
+    assert [n for n, _ in bench.find_models([models])] == ["easy", "hard", "wide"]
+    other = tmp_path / "other"
+    other.mkdir()
+    write_obj(other / "easy.obj", *shapes.box((1.0, 1.0, 1.0), edge=0.5))
+    names = [n for n, _ in bench.find_models([models / "easy.obj", other / "easy.obj"])]
+    assert names == ["models_easy", "other_easy"]
+    assert bench.find_models([]) == [("default", "builtin:default")]
+    with pytest.raises(ConfigError, match="does not exist"):
+        bench.find_models([tmp_path / "nope.obj"])
+    with pytest.raises(ConfigError, match="holds no mesh files"):
+        bench.find_models([_empty(tmp_path)])
+
+
+def _empty(tmp_path):
+    d = tmp_path / "empty"
+    d.mkdir()
+    return d
+
+
+def test_bench_subcommand_help():
+    parser = argparse.ArgumentParser(prog="hexcube")
+    bench.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["bench", "a.obj", "dir", "--workers", "3", "--scheduler", "tcp://h:8786",
+                              "--set", "repair.max_rounds=2", "--out", "o"])
+    assert args.models == ["a.obj", "dir"] and args.workers == 3 and args.set == ["repair.max_rounds=2"]
+    text = parser._subparsers._group_actions[0].choices["bench"].format_help()
+    for opt in ("--config", "--out", "--workers", "--scheduler", "--set", "MESH_OR_DIR"):
+        assert opt in text
+
+
+def test_real_pipeline_on_a_two_worker_local_cluster(tmp_path):
+    """Real stages in dask worker processes: a broken model fails alone, a rerun is all cache hits."""
+    d = tmp_path / "models"
+    d.mkdir()
+    V, F = shapes.box((1.0, 1.0, 1.0), edge=0.5)
+    write_obj(d / "cube.obj", V, F)
+    write_obj(d / "slab.obj", *shapes.box((1.0, 0.5, 0.5), edge=0.5))
+    write_obj(d / "open.obj", V, F[:-2])                           # two triangles missing: not closed
+    out = tmp_path / "bench"
+    kw = dict(out=out, workers=2, stages_until="tetrahedralize", overrides=["tetrahedralize.backend=tetgen"])
+    res = bench.run_bench([d], **kw)
+    by = _by(res)
+    assert res.modes == ("single",)
+    assert by["open", "single"]["failed_stage"] == "input"
+    assert by["open", "single"]["failure"].startswith("NonManifoldError: open.obj is not closed")
+    assert by["cube", "single"]["success"] and by["slab", "single"]["success"]
+    assert by["cube", "single"]["summary"]["tetrahedralize.n_tets"] > 0
+    assert by["cube", "single"]["peak_rss_method"] == bench.PEAK_VMHWM
+    for name in ("results.csv", "results.json", "RESULTS.md", "min_sj.png", "success.png", "stage_times.png"):
+        assert (out / name).is_file(), name
+    assert (out / "cube" / "run" / "report.html").is_file()
+    again = _by(bench.run_bench([d], **kw))
+    assert again["cube", "single"]["stages_cached"] == 2 and again["cube", "single"]["stages_computed"] == 0
+    assert again["slab", "single"]["stages_computed"] == 0 and not again["open", "single"]["success"]
