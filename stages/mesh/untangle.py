@@ -1,0 +1,318 @@
+"""Foldover-free untangling of (nT, 4) tet meshes with per-tet reference shapes (Garanzha et al. 2021).
+
+The unknowns are not the vertex coordinates themselves but a vector ``z`` with the linear
+parametrisation ``x = B z + c`` of the flattened coordinates ``x[3 i + d] = X[i, d]``:
+
+* polycube: one variable per plane class per axis, so charts stay exactly planar
+  (``B`` maps every vertex coordinate of a class to the class variable);
+* hex-mesh untangling: each hex split into its 8 corner tets with the unit-cube corner as
+  reference (:func:`hex_corner_tets`), boundary coordinates fixed through ``c``
+  (:func:`selection` with ``index = -1`` on fixed coordinates).
+
+References
+----------
+V. Garanzha, I. Kaporin, L. Kudryavtseva, F. Protais, N. Ray, D. Sokolov, "Foldover-free maps in
+50 lines of code", ACM TOG 40(4), 2021 (energy, chi_eps regularisation and the eps update rule).
+algorithm.md §2.3 (fold-over handling) and §2.6.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+#: the 8 corner tets of a VTK-ordered hex: (corner, neighbour along u, along v, along w), positive for a
+#: positively oriented hex; with the unit-cube reference each has the identity as reference frame
+HEX_CORNERS = np.array(
+    [[0, 1, 3, 4], [1, 2, 0, 5], [2, 3, 1, 6], [3, 0, 2, 7],
+     [4, 7, 5, 0], [5, 4, 6, 1], [6, 5, 7, 2], [7, 6, 4, 3]],
+    dtype=np.int32,
+)
+
+
+@dataclass(frozen=True)
+class UntangleOutcome:
+    """Result of :func:`untangle`.
+
+    z : (nz,) float64 final variables; X : (nX, 3) float64 positions B z + c.
+    det : (nT,) float64 det J_t w.r.t. the (normalised) reference, n_inverted = #(det <= 0).
+    rounds : number of eps rounds run; converged : min det > 0 and the energy became static.
+    log : (rounds, 5) float64 per round: eps, energy, min det, inverted count, L-BFGS iterations.
+    """
+
+    z: np.ndarray
+    X: np.ndarray
+    det: np.ndarray
+    n_inverted: int
+    rounds: int
+    converged: bool
+    log: np.ndarray
+
+
+def reference_gradients(R, T):
+    """Hat-function gradients and volumes of reference tets.
+
+    Parameters
+    ----------
+    R : (nR, 3) float64 reference positions (for example the rest mesh).
+    T : (nT, 4) int32 tets over R.
+
+    Returns
+    -------
+    G : (nT, 4, 3) float64 gradients (so J_t = sum_i x_i (x) G[t, i]); w : (nT,) float64 |volumes|.
+    """
+    P = np.asarray(R, dtype=np.float64)[T]
+    D = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0], P[:, 3] - P[:, 0]], axis=2)
+    Dinv = np.linalg.inv(D)
+    G = np.empty((len(T), 4, 3))
+    G[:, 1:] = Dinv
+    G[:, 0] = -Dinv.sum(axis=1)
+    return G, np.abs(np.linalg.det(D)) / 6.0
+
+
+def hex_corner_tets(H, *, edge: float = 1.0):
+    """Corner tets of hexes with the cube of side ``edge`` as reference (for hex untangling).
+
+    Parameters
+    ----------
+    H : (nH, 8) int32 hexes in VTK order.
+    edge : float, reference cube side (use the mean hex edge so det J is about 1).
+
+    Returns
+    -------
+    T : (8 nH, 4) int32 corner tets; G : (8 nH, 4, 3) float64; w : (8 nH,) float64 (edge^3 / 8 each).
+    """
+    H = np.asarray(H, dtype=np.int32)
+    T = H[:, HEX_CORNERS].reshape(-1, 4)
+    g = np.vstack([-np.ones((1, 3)), np.eye(3)]) / edge  # corner frame = edge * I
+    G = np.broadcast_to(g, (len(T), 4, 3)).copy()
+    return T, G, np.full(len(T), edge**3 / 8.0)
+
+
+def selection(index, values):
+    """Parametrisation ``x = B z + c`` from a variable index per coordinate.
+
+    Parameters
+    ----------
+    index : (nX, 3) int, variable id of each coordinate (shared ids tie coordinates), -1 = fixed.
+    values : (nX, 3) float64, the value of fixed coordinates (others ignored).
+
+    Returns
+    -------
+    B : (3 nX, nz) CSR; c : (3 nX,) float64; nz = index.max() + 1.
+    """
+    idx = np.asarray(index).ravel()
+    free = idx >= 0
+    nz = int(idx.max()) + 1 if free.any() else 0
+    rows = np.flatnonzero(free)
+    B = sp.csr_matrix((np.ones(rows.size), (rows, idx[free])), shape=(idx.size, nz))
+    c = np.where(free, 0.0, np.asarray(values, dtype=np.float64).ravel())
+    return B, c
+
+
+def chi(D, eps):
+    """chi_eps(D) = (D + sqrt(eps^2 + D^2)) / 2, evaluated without cancellation for D < 0."""
+    s = np.sqrt(eps * eps + D * D)
+    neg = D < 0
+    out = np.empty_like(D)
+    out[~neg] = 0.5 * (D[~neg] + s[~neg])
+    out[neg] = eps * eps / (2.0 * (s[neg] - D[neg]))
+    return out
+
+
+def _jacobians(x, T, G):
+    return _frames(x.reshape(-1, 3)[T], G)
+
+
+def _frames(P, G):
+    # J[c, j] = sum_i P_i[c] G[i, j]: batched (3 x 4) @ (4 x 3)
+    return np.matmul(P.transpose(0, 2, 1), G)
+
+
+def _cofactor(J):
+    """(nT, 3, 3) cofactor matrices (d det / d J), columns = cross products of the other columns."""
+    a, b, c = J[:, :, 0], J[:, :, 1], J[:, :, 2]
+    C = np.empty_like(J)
+    for k, (u, v) in enumerate(((b, c), (c, a), (a, b))):
+        C[:, 0, k] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+        C[:, 1, k] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+        C[:, 2, k] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return C
+
+
+def _tet_energy(P, G, w, eps, theta):
+    """Energy and its gradient w.r.t. the tet corner positions P (nT, 4, 3)."""
+    J = _frames(P, G)
+    C = _cofactor(J)
+    D = (J[:, :, 0] * C[:, :, 0]).sum(axis=1)
+    s = np.sqrt(eps * eps + D * D)
+    c = chi(D, eps)
+    dc = c / s  # chi'(D)
+    f = (J * J).sum(axis=(1, 2))
+    c23 = 1.0 / np.cbrt(c) ** 2
+    E_t = (1.0 - theta) * f * c23 + theta * (1.0 + D * D) / c
+    dD = (1.0 - theta) * (-2.0 / 3.0) * f * c23 / c * dc + theta * (2.0 * D / c - (1.0 + D * D) * dc / (c * c))
+    dJ = ((2.0 * (1.0 - theta)) * c23 * w)[:, None, None] * J + (dD * w)[:, None, None] * C
+    return float(np.dot(w, E_t)), np.matmul(G, dJ.transpose(0, 2, 1)), D  # dE/dP_i[c] = sum_j dJ[c,j] G[i,j]
+
+
+def energy_and_gradient(x, T, G, w, eps, theta):
+    """Elliptic energy E_eps(x) and its gradient with respect to the flattened coordinates.
+
+    E = sum_t w_t [(1 - theta) tr(J^T J) / chi^(2/3) + theta (1 + det^2) / chi],  chi = chi_eps(det J).
+
+    Returns
+    -------
+    E : float; dE/dx : (3 nX,) float64.
+    """
+    x = np.asarray(x, dtype=np.float64).ravel()
+    E, dP, _ = _tet_energy(x.reshape(-1, 3)[T], G, w, eps, theta)
+    idx = (3 * np.asarray(T)[:, :, None] + np.arange(3)).ravel()
+    return E, np.bincount(idx, weights=dP.ravel(), minlength=x.size)
+
+
+def determinants(x, T, G):
+    """(nT,) det J_t of the positions ``x`` (flattened or (nX, 3))."""
+    return np.linalg.det(_jacobians(np.asarray(x, dtype=np.float64).ravel(), T, G))
+
+
+def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
+    """Minimise ``fun(z) -> (E, grad)`` by L-BFGS with Armijo backtracking; returns (z, E, iterations).
+
+    A small numpy implementation: scipy's L-BFGS-B spends milliseconds per iteration in its driver,
+    more than one energy evaluation of a few thousand tets.
+    """
+    E, g = fun(z)
+    S, Yd, rho = [], [], []
+    it = 0
+    for it in range(1, max_iter + 1):
+        q = -g
+        alpha = []
+        for s_k, y_k, r_k in zip(reversed(S), reversed(Yd), reversed(rho)):
+            a = r_k * np.dot(s_k, q)
+            alpha.append(a)
+            q -= a * y_k
+        if S:
+            q *= np.dot(S[-1], Yd[-1]) / np.dot(Yd[-1], Yd[-1])
+        else:
+            q *= 1.0 / max(np.abs(g).max(), 1e-300)  # first step moves by at most 1 in any variable
+        for s_k, y_k, r_k, a in zip(S, Yd, rho, reversed(alpha)):
+            q += (a - r_k * np.dot(y_k, q)) * s_k
+        slope = np.dot(g, q)
+        if slope >= 0:  # not a descent direction: restart from steepest descent
+            S, Yd, rho = [], [], []
+            q = -g / max(np.abs(g).max(), 1e-300)
+            slope = np.dot(g, q)
+        t = 1.0
+        while True:
+            E_new, g_new = fun(z + t * q)
+            if E_new <= E + 1e-4 * t * slope:
+                break
+            t *= 0.5
+            if t < 1e-16:
+                return z, E, it
+        s_k, y_k = t * q, g_new - g
+        sy = np.dot(s_k, y_k)
+        if sy > 1e-12 * np.linalg.norm(s_k) * np.linalg.norm(y_k):
+            S.append(s_k)
+            Yd.append(y_k)
+            rho.append(1.0 / sy)
+            if len(S) > memory:
+                S.pop(0), Yd.pop(0), rho.pop(0)
+        z = z + s_k
+        done = abs(E - E_new) <= ftol * max(abs(E), abs(E_new), 1.0) or np.abs(g_new).max() <= gtol
+        E, g = E_new, g_new
+        if done:
+            break
+    return z, E, it
+
+
+def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
+             normalize: bool = True, tol_static: float = 1e-5) -> UntangleOutcome:
+    """Minimise the foldover-free elliptic energy over ``z`` with ``x = B z + c`` (L-BFGS, eps rounds).
+
+    Parameters
+    ----------
+    T : (nT, 4) int32 tets (or hex corner tets) over the nX vertices.
+    G : (nT, 4, 3) float64 reference hat-function gradients (:func:`reference_gradients`,
+        :func:`hex_corner_tets`), J_t = sum_i x_i (x) G[t, i].
+    w : (nT,) float64 positive weights (reference volumes).
+    B : (3 nX, nz) sparse, c : (3 nX,) float64, linear parametrisation of x[3 i + d] = X[i, d].
+    z0 : (nz,) float64 start.
+    theta : float, weight of the volume term (1/4 for polycubes as robustPolycube; 1/128 there by default).
+    max_rounds : int, eps rounds (each one L-BFGS run of at most ``max_iter`` iterations).
+    normalize : bool
+        Rescale the reference so the w-weighted mean det J of the start is 1 (the energy is tuned for
+        det J about 1; the scale of the result is not changed by this).
+    tol_static : float, relative energy change below which a round with min det > 0 ends the loop.
+
+    Returns
+    -------
+    UntangleOutcome
+
+    Notes
+    -----
+    eps starts at sqrt(1e-12 + 0.04 min(det, 0)^2) and follows the paper's rule
+    mu = (1 - sigma) chi_eps(min det), eps <- 2 sqrt(mu (mu - min det)) if min det < mu else 1e-10,
+    sigma = max(1 - E / E_prev, 0.1). Cost per evaluation O(nT), fully vectorised (the tet corner
+    gather is folded into one sparse matrix M = S B, so an evaluation is two sparse mat-vecs plus
+    batched 3x3 algebra); the minimiser is a small numpy L-BFGS (:func:`_lbfgs`).
+
+    ``B`` may have more rows than real vertices: extra "virtual" vertices whose positions are affine
+    in the variables (the polycube's ghost apexes over boundary faces) join tets like real ones.
+
+    Examples
+    --------
+    Hex-mesh untangling with the boundary fixed (``Q`` hex points, ``H`` VTK hexes, ``on_boundary``)::
+
+        T, G, w = hex_corner_tets(H, edge=mean_hex_edge)
+        index = -np.ones((len(Q), 3), dtype=np.int64)          # -1 = fixed coordinate
+        index[~on_boundary] = np.arange(3 * (~on_boundary).sum()).reshape(-1, 3)
+        B, c = selection(index, Q)
+        out = untangle(T, G, w, B, c, Q[~on_boundary].ravel(), theta=1 / 128)
+    """
+    T = np.asarray(T, dtype=np.int64)
+    B = sp.csr_matrix(B)
+    c = np.asarray(c, dtype=np.float64)
+    z = np.asarray(z0, dtype=np.float64).copy()
+    w = np.asarray(w, dtype=np.float64)
+    G = np.asarray(G, dtype=np.float64)
+    if normalize:
+        mean_det = float(np.dot(w, determinants(B @ z + c, T, G)) / w.sum())
+        if mean_det > 0:
+            G = G / np.cbrt(mean_det)
+
+    # gather matrix of the tet corner coordinates composed with the parametrisation: P = M z + m
+    nT = len(T)
+    cols = (3 * T[:, :, None] + np.arange(3)).ravel()
+    S = sp.csr_matrix((np.ones(cols.size), (np.arange(cols.size), cols)), shape=(cols.size, B.shape[0]))
+    M = (S @ B).tocsr()
+    Mt = M.T.tocsr()
+    m = S @ c
+
+    def fun(zz, eps):
+        E, dP, _ = _tet_energy((M @ zz + m).reshape(nT, 4, 3), G, w, eps, theta)
+        return E, Mt @ dP.ravel()
+
+    det = determinants(B @ z + c, T, G)
+    eps = float(np.sqrt(1e-12 + 0.04 * min(det.min(), 0.0) ** 2))
+    converged = False
+    rounds = 0
+    log = []
+    for rounds in range(1, max_rounds + 1):
+        E_prev, _ = fun(z, eps)
+        z, E, nit = _lbfgs(lambda zz: fun(zz, eps), z, max_iter)
+        det = determinants(B @ z + c, T, G)
+        min_det = float(det.min())
+        log.append((eps, E, min_det, float((det <= 0).sum()), float(nit)))
+        if min_det > 0 and abs(E_prev - E) <= tol_static * abs(E):
+            converged = True
+            break
+        sigma = max(1.0 - E / E_prev, 0.1) if E_prev > 0 else 0.1
+        mu = (1.0 - sigma) * float(chi(np.array([min_det]), eps)[0])
+        eps = 2.0 * np.sqrt(mu * (mu - min_det)) if min_det < mu else 1e-10
+    x = B @ z + c
+    det = determinants(x, T, G)
+    return UntangleOutcome(z=z, X=x.reshape(-1, 3), det=det, n_inverted=int((det <= 0).sum()),
+                           rounds=rounds, converged=converged, log=np.array(log).reshape(-1, 5))

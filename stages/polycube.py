@@ -1,0 +1,360 @@
+"""Position-driven (polycube) deformation of a labelled tet mesh (algorithm.md §2.3, §2.0 tied edges).
+
+Every chart becomes exactly planar and axis-aligned because the coordinates along axis d of all
+vertices of one *plane class* (union of the vertices of the axis-d triangles) are a single unknown.
+ARAP local/global iterations from the rest shape X, started at Y, with the plane values free
+(cube-cover variant (i)); fold-overs are removed by the foldover-free elliptic untangler over the same
+class variables, so planarity survives untangling. An inverted polycube is never returned.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .mesh import checks, labels, refine, sparse, strict
+from .mesh import untangle as elliptic
+from .mesh.errors import InvalidLabelingError, InvalidMeshError, UntangleError, first
+from .mesh.fit_rotations import fit_rotations
+from .mesh.labeling_graph import charts, labeling_graph
+from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
+                             singular_values, stiffness, tet_gradients)
+
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class PolycubeMetrics:
+    inverted_tets: int                 # tets of Xp with det <= 0 (always 0: otherwise UntangleError)
+    flipped_boundary_faces: int        # boundary faces with n . a_L <= 0 on Xp (always 0)
+    n_inverted_before_untangle: int    # inverted tets of the ARAP result
+    n_flipped_before_untangle: int     # flipped boundary faces of the ARAP result
+    n_charts: int
+    n_charts_planes: int               # plane classes (one unknown each), all axes
+    n_planes_per_axis: list            # [x, y, z] plane classes
+    max_nonplanarity_rel: float        # max over charts of the spread of the chart coordinate / mean edge
+    mean_distortion: float             # volume-weighted mean over tets of max(s1, 1/s3) of grad Xp w.r.t. X
+    max_distortion: float
+    min_det_ratio: float               # min over tets of det grad Xp = vol(Xp) / vol(X)
+    untangled: bool                    # the untangler ran
+    untangle_rounds: int               # eps rounds of the untangler (0 when it did not run)
+    n_split_edges: int                 # tied edges split before solving
+    n_tied_edges_left: int             # tied edges still present after splitting (should be 0)
+
+
+@dataclass(frozen=True)
+class PolycubeResult:
+    X: np.ndarray            # (nX, 3) float64 rest positions (input plus tied-edge midpoints)
+    T: np.ndarray            # (nT, 4) int32 positive tets of X (and of Xp)
+    F: np.ndarray            # (nF, 3) int32 boundary faces, outward
+    L: np.ndarray            # (nF,) int8 labels of F
+    Xp: np.ndarray           # (nX, 3) float64 polycube positions
+    face2chart: np.ndarray   # (nF,) int32 chart of each face
+    chart_plane: np.ndarray  # (nCharts,) float64 coordinate of each chart along its label axis
+    metrics: PolycubeMetrics
+
+
+def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, untangle: bool = True,
+             max_untangle_rounds: int = 30, untangle_iterations: int = 300,
+             untangle_theta: float = 0.25) -> PolycubeResult:
+    """Deform the tet mesh so that every chart is planar and orthogonal to its label axis.
+
+    Parameters
+    ----------
+    X : (nX, 3) float64 rest positions; T : (nT, 4) int32 positive tets.
+    F : (nF, 3) int32 boundary faces of T (outward); L : (nF,) int8 labels 0..5.
+    Y : (nX, 3) float64 deformed positions (rotation-driven deformation), the start of ARAP.
+    iterations : int, ARAP local/global iterations.
+    split_tied : bool, split tied edges first (§2.0); without it flattened tets are left to the untangler.
+    untangle : bool, run the elliptic untangler when the ARAP result has fold-overs.
+    max_untangle_rounds, untangle_iterations : int, eps rounds and L-BFGS iterations per round.
+    untangle_theta : float, volume-term weight of the elliptic energy.
+
+    Returns
+    -------
+    PolycubeResult
+
+    Raises
+    ------
+    InvalidLabelingError
+        A plane class holds faces of both signs (a +d and a -d chart forced coplanar: collapse).
+    UntangleError
+        Inverted tets or flipped boundary faces remain; carries ``n_inverted``, ``charts``, ``labels``.
+
+    Notes
+    -----
+    Per axis d, x_d = B_d z_d with one variable per plane class and per other vertex; the ARAP
+    global step solves B_dᵀ K B_d z_d = B_dᵀ b_d with one variable pinned (translation), factorised once
+    per axis. The local step fits rotations to grad P (w.r.t. X). Cost: one factorisation per axis,
+    then O(iterations) back-substitutions and batched 3x3 SVDs.
+
+    When the ARAP result folds (det <= 0 or n . a_L <= 0), the inner vertices of every chart boundary
+    are placed monotonically along their boundary axis (rest arc length between the end corners),
+    plane values and those coordinates are frozen, and the elliptic energy is minimised over the
+    other variables, plus one ghost tet per boundary face that inverts when the face flips in its
+    plane. Planarity is therefore exact after untangling too.
+
+    References
+    ----------
+    Gregson, Sheffer, Zhang 2011 (position-driven deformation); robustPolycube ``cube_cover`` and
+    ``correct_param``; Garanzha et al. 2021 (untangler, :mod:`stages.mesh.untangle`).
+    """
+    X = checks.as_points(X, name="X")
+    T = checks.as_simplices(T, 4, len(X), name="T")
+    F = checks.as_simplices(F, 3, len(X), name="F")
+    L = checks.as_labels(L, len(F), name="L")
+    Y = checks.as_points(Y, name="Y")
+    if Y.shape != X.shape:
+        raise InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
+    checks.require_positive_tets(X, T, name="X")
+    _require_one_sign_classes(len(X), F, L)
+    return _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_untangle_rounds,
+                     untangle_iterations, untangle_theta)
+
+
+def _require_one_sign_classes(nX, F, L):
+    for d in range(3):
+        cls = refine.plane_classes(nX, F, L, d)
+        on = np.flatnonzero(labels.axis(L) == d)
+        if on.size == 0:
+            continue
+        fc = cls[F[on, 0]]
+        pos = np.bincount(fc, weights=(labels.sign(L[on]) > 0), minlength=fc.max() + 1)
+        neg = np.bincount(fc, weights=(labels.sign(L[on]) < 0), minlength=fc.max() + 1)
+        bad = np.flatnonzero((pos > 0) & (neg > 0))
+        if bad.size:
+            faces = on[np.isin(fc, bad)]
+            raise InvalidLabelingError(
+                f"L forces opposite charts coplanar: {bad.size} plane classes of axis {'XYZ'[d]} hold both "
+                f"+{'XYZ'[d]} and -{'XYZ'[d]} faces (first faces: {first(faces)}). Separate the two charts "
+                "(repair the labeling) before the polycube deformation."
+            )
+
+
+def _variables(nX, F, L):
+    """(nX, 3) int64 variable id of every coordinate (plane classes first per axis), classes per axis."""
+    idx = np.empty((nX, 3), dtype=np.int64)
+    n_planes, offset = [], 0
+    for d in range(3):
+        cls = refine.plane_classes(nX, F, L, d)
+        k = int(cls.max()) + 1
+        free = cls < 0
+        own = np.cumsum(free) - 1 + k
+        idx[:, d] = offset + np.where(free, own, cls)
+        n_planes.append(k)
+        offset += k + int(free.sum())
+    return idx, n_planes
+
+
+def _axis_selection(idx_d, offset, n_d):
+    nX = len(idx_d)
+    return sp.csr_matrix((np.ones(nX), (np.arange(nX), idx_d - offset)), shape=(nX, n_d))
+
+
+def _class_start(idx, Y, F, L):
+    """Start values of the variables: area-weighted mean of Y over each class's faces, else Y."""
+    nz = int(idx.max()) + 1
+    z = np.zeros(nz)
+    z[idx.ravel()] = Y.ravel()
+    _, A = face_normals(Y, F)
+    ax = labels.axis(L)
+    var = idx[F[:, 0], ax]
+    val = Y[F, ax[:, None]].mean(axis=1)
+    wsum = np.bincount(var, weights=A, minlength=nz)
+    vsum = np.bincount(var, weights=A * val, minlength=nz)
+    has = wsum > 0
+    z[has] = vsum[has] / wsum[has]
+    # degenerate (zero-area) classes: plain mean of their face values
+    cnt = np.bincount(var, minlength=nz)
+    zero = (cnt > 0) & ~has
+    z[zero] = (np.bincount(var, weights=val, minlength=nz)[zero] / cnt[zero])
+    return z
+
+
+def _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_rounds, lbfgs_iterations, theta):
+    ell = mean_edge_length(X, F)
+    n_split = 0
+    if split_tied:
+        res = refine.split_tied_edges(X, T, F, L, attributes=(Y,))
+        X, T, F, L, (Y,), n_split = res.X, res.T, res.F, res.L, res.attributes, res.n_split
+    n_tied_left = len(refine.tied_edges(len(X), T, F, L)[0])
+    nX = len(X)
+    idx, n_planes = _variables(nX, F, L)
+    z = _class_start(idx, Y, F, L)
+
+    G, vol = tet_gradients(X, T)
+    K = stiffness(G, vol, T, nX)
+    offsets = [int(idx[:, d].min()) for d in range(3)]
+    sizes = [int(idx[:, d].max()) + 1 - offsets[d] for d in range(3)]
+    Bs = [_axis_selection(idx[:, d], offsets[d], sizes[d]) for d in range(3)]
+    # one variable per axis pinned (translation); one factorisation per axis reused by every iteration
+    systems = [sparse.eliminate((Bs[d].T @ K @ Bs[d]).tocsr(), [0]) for d in range(3)]
+    P = Y
+    for _ in range(iterations):
+        R = fit_rotations(deformation_gradients(G, P, T))
+        b = gradient_rhs(G, vol, T, nX, R)
+        for d in range(3):
+            zd = z[offsets[d]:offsets[d] + sizes[d]]
+            z[offsets[d]:offsets[d] + sizes[d]] = systems[d].solve(Bs[d].T @ b[:, d], zd[:1])
+        P = z[idx]
+    P = z[idx]  # (with iterations = 0: Y projected onto the class planes)
+
+    det, flipped = _foldovers(P, T, G, F, L)
+    n_inv0, n_flip0 = int((det <= 0).sum()), int(flipped.sum())
+    rounds = 0
+    ran = False
+    if (n_inv0 or n_flip0) and untangle:
+        is_plane = np.zeros(len(z), dtype=bool)
+        for d in range(3):
+            is_plane[offsets[d]:offsets[d] + n_planes[d]] = True
+        z, on_chain = _straighten_boundaries(X, F, L, idx, z, is_plane)
+        z, rounds = _untangle(X, T, F, L, G, vol, Bs, z, is_plane | on_chain, ell, theta, max_rounds,
+                              lbfgs_iterations)
+        ran = True
+        P = z[idx]
+        det, flipped = _foldovers(P, T, G, F, L)
+    nC, face2chart, _ = charts(F, L)
+    n_inv, n_flip = int((det <= 0).sum()), int(flipped.sum())
+    if n_inv or n_flip:
+        raise _untangle_error(P, T, F, L, face2chart, det, flipped, ran)
+    if strict.ON:
+        checks.require_positive_tets(P, T, name="Xp")
+
+    ax = labels.axis(L)
+    coord = P[F, ax[:, None]]  # (nF, 3) chart coordinate at the face's vertices
+    hi = np.full(nC, -np.inf)
+    lo = np.full(nC, np.inf)
+    np.maximum.at(hi, face2chart, coord.max(axis=1))
+    np.minimum.at(lo, face2chart, coord.min(axis=1))
+    chart_plane = np.bincount(face2chart, weights=coord.mean(axis=1), minlength=nC) / np.bincount(face2chart, minlength=nC)
+    dist = distortion(X, T, P)
+    metrics = PolycubeMetrics(
+        inverted_tets=n_inv,
+        flipped_boundary_faces=n_flip,
+        n_inverted_before_untangle=n_inv0,
+        n_flipped_before_untangle=n_flip0,
+        n_charts=int(nC),
+        n_charts_planes=int(sum(n_planes)),
+        n_planes_per_axis=[int(k) for k in n_planes],
+        max_nonplanarity_rel=float((hi - lo).max() / ell),
+        mean_distortion=float(np.dot(dist, np.abs(vol)) / np.abs(vol).sum()),
+        max_distortion=float(dist.max()),
+        min_det_ratio=float(det.min()),
+        untangled=ran,
+        untangle_rounds=int(rounds),
+        n_split_edges=int(n_split),
+        n_tied_edges_left=int(n_tied_left),
+    )
+    # copies: outputs never alias the inputs (X, T, F, L are the inputs themselves when nothing was split)
+    return PolycubeResult(X=np.array(X, dtype=np.float64), T=np.array(T, dtype=np.int32),
+                          F=np.array(F, dtype=np.int32), L=np.array(L, dtype=np.int8),
+                          Xp=np.ascontiguousarray(P), face2chart=face2chart.astype(np.int32),
+                          chart_plane=chart_plane, metrics=metrics)
+
+
+def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_iterations):
+    """Elliptic untangling over the variables not ``fixed``, with one ghost tet per boundary face.
+
+    Plane values and the along-axis coordinates of chart-boundary vertices stay fixed, so the chart
+    outlines are fixed polygons and untangling is the well-posed fixed-boundary problem of the paper
+    (with free planes nothing bounds the scale, and the eps-regularised energy, which for large eps
+    rewards shrinking, collapses the polycube; with free boundary vertices reversed boundary edges
+    are local minima). The ghost tet of face f has the apex
+    centroid + h a_L (affine in the face's vertices), so it inverts exactly when the face flips inside
+    its plane; without it a chart can fold over itself with all real tets positive.
+    """
+    nX, nF = len(X), len(F)
+    # block_diag rows are ordered (axis, vertex); the untangler wants x[3 i + d]
+    perm = (np.arange(3)[None, :] * nX + np.arange(nX)[:, None]).ravel()
+    B = sp.csr_matrix(sp.block_diag(Bs, format="csr")[perm])
+    rows = np.repeat(np.arange(3 * nF), 3)
+    cols = (3 * F[:, None, :] + np.arange(3)[None, :, None]).ravel()  # (face, axis, corner) order
+    average = sp.csr_matrix((np.full(rows.size, 1.0 / 3.0), (rows, cols)), shape=(3 * nF, 3 * nX))
+    h = ell
+    B_all = sp.vstack([B, average @ B]).tocsr()
+    c_all = np.concatenate([np.zeros(3 * nX), h * labels.DIRECTIONS[L].ravel()])
+    N0, _ = face_normals(X, F)
+    apex0 = X[F].mean(axis=1) + h * N0
+    T_ghost = np.column_stack([F, nX + np.arange(nF)]).astype(np.int32)
+    G_ghost, w_ghost = elliptic.reference_gradients(np.vstack([X, apex0]), T_ghost)
+    movable = ~fixed
+    c_all = c_all + B_all[:, fixed] @ z[fixed]
+    out = elliptic.untangle(np.vstack([T, T_ghost]), np.concatenate([G, G_ghost]),
+                            np.concatenate([np.abs(vol), w_ghost]), B_all[:, movable], c_all, z[movable],
+                            theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations)
+    z = z.copy()
+    z[movable] = out.z
+    return z, out.rounds
+
+
+def _straighten_boundaries(X, F, L, idx, z, is_plane):
+    """Place the inner vertices of every chart boundary monotonically along the boundary axis.
+
+    On a polycube a boundary between two charts is a straight segment, and the orientation of its
+    two faces forces every boundary edge to point the same way along it. ARAP keeps the zig-zags of
+    the input boundary, which leaves reversed edges (flipped faces) that a local untangler cannot
+    undo; so the coordinate along the axis is set by rest arc length between the two end corners.
+    """
+    g = labeling_graph(X, F, L)
+    nB = g.n_boundaries
+    ptr = g.boundary_ptr.astype(np.int64)
+    counts = np.diff(ptr)
+    chain = np.repeat(np.arange(nB), counts)
+    verts = g.boundary_vertices.astype(np.int64)
+    pos = np.arange(verts.size) - ptr[chain]
+    ax = g.boundary_axis[chain].astype(np.int64)
+    ok = (g.boundary_axis >= 0) & ~g.boundary_closed
+    step = np.zeros(verts.size)
+    step[1:] = np.linalg.norm(X[verts[1:]] - X[verts[:-1]], axis=1)
+    step[pos == 0] = 0.0
+    cum = np.cumsum(step)
+    cum -= cum[ptr[chain]]
+    total = cum[ptr[chain + 1] - 1]
+    s = np.divide(cum, total, out=np.zeros_like(cum), where=total > 0)
+    axb = np.maximum(ax, 0)
+    start = z[idx[verts[ptr[chain]], axb]]
+    end = z[idx[verts[ptr[chain + 1] - 1], axb]]
+    inner = ok[chain] & (pos > 0) & (pos < counts[chain] - 1)
+    inner &= ~is_plane[idx[verts, axb]]  # a vertex touching a chart of the axis itself keeps its plane
+    out = z.copy()
+    out[idx[verts[inner], axb[inner]]] = (start + s * (end - start))[inner]
+    on_chain = np.zeros(len(z), dtype=bool)
+    on_chain[idx[verts[inner], axb[inner]]] = True
+    return out, on_chain
+
+
+def distortion(X, T, Xp):
+    """(nT,) float64 per-tet distortion max(s1, 1/s3) of grad Xp w.r.t. X (1 = rigid; inf if degenerate)."""
+    G, _ = tet_gradients(X, T)
+    s = singular_values(deformation_gradients(G, Xp, T))
+    with np.errstate(divide="ignore"):
+        return np.maximum(s[:, 0], 1.0 / s[:, 2])
+
+
+def _foldovers(P, T, G, F, L):
+    """det grad P per tet (volume ratio) and the mask of boundary faces whose normal disagrees with L."""
+    det = np.linalg.det(deformation_gradients(G, P, T))
+    N, _ = face_normals(P, F)
+    return det, labels.fidelity(N, L) <= 0
+
+
+def _untangle_error(P, T, F, L, face2chart, det, flipped, ran):
+    bad_tets = np.flatnonzero(det <= 0)
+    near = np.zeros(len(P), dtype=bool)
+    near[T[bad_tets].ravel()] = True
+    faces = np.flatnonzero(near[F].any(axis=1) | flipped)
+    bad_charts = np.unique(face2chart[faces])
+    _, first_face = np.unique(face2chart, return_index=True)
+    chart_labels = [labels.NAMES[k] for k in L[first_face[bad_charts[:8]]].tolist()]
+    what = "after untangling" if ran else "and untangling is off"
+    err = UntangleError(
+        f"Xp has {bad_tets.size} inverted tets (min det ratio {det.min():.3g}) and {int(flipped.sum())} "
+        f"flipped boundary faces {what}, near {bad_charts.size} charts (first: {first(bad_charts)}, labels "
+        f"{chart_labels}). Repair the labeling (algorithm.md §4) or refine the tet mesh there."
+    )
+    err.n_inverted = int(bad_tets.size)
+    err.n_flipped = int(flipped.sum())
+    err.charts = bad_charts.tolist()
+    err.labels = chart_labels
+    return err

@@ -1,0 +1,87 @@
+"""Tests of tied-edge detection and edge splitting (stages/mesh/refine.py)."""
+import numpy as np
+import pytest
+
+from stages.mesh import adjacency, labels, refine
+from stages.mesh.shapes import box
+from stages.mesh.simplices import face_normals, signed_volume, tet_volumes
+from stages.tetrahedralize import tetrahedralize
+
+PZ, PX, PY = 4, 0, 2
+
+
+def one_tet():
+    """A single positive tet whose faces (1,2,3) and (0,2,1) are both +Z: edge (0, 3) joins two
+    vertices of that chart without being in it."""
+    X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 1]], dtype=float)
+    T = np.array([[0, 1, 2, 3]], dtype=np.int32)
+    F, _, _ = adjacency.boundary_facets(T)
+    L = np.full(len(F), PY, dtype=np.int8)
+    L[(np.sort(F, axis=1) == [1, 2, 3]).all(axis=1)] = PZ
+    L[(np.sort(F, axis=1) == [0, 1, 2]).all(axis=1)] = PZ
+    L[(np.sort(F, axis=1) == [0, 2, 3]).all(axis=1)] = PX
+    return X, T, F, L
+
+
+def test_tied_edge_of_a_hand_built_tet():
+    X, T, F, L = one_tet()
+    E, axes = refine.tied_edges(len(X), T, F, L)
+    assert E.tolist() == [[0, 3]] and axes.tolist() == [2]
+
+
+def test_split_exactly_that_edge_keeps_labels_and_orientation():
+    X, T, F, L = one_tet()
+    Y = 2.0 * X
+    res = refine.split_tied_edges(X, T, F, L, attributes=(Y,))
+    assert res.n_split == 1
+    assert len(res.X) == 5 and np.allclose(res.X[4], 0.5 * (X[0] + X[3]))
+    assert np.allclose(res.attributes[0][4], 0.5 * (Y[0] + Y[3]))
+    assert len(res.T) == 2 and (tet_volumes(res.X, res.T) > 0).all()
+    assert tet_volumes(res.X, res.T).sum() == pytest.approx(tet_volumes(X, T).sum())
+    # the two +Z faces do not contain the edge: unchanged; the +X and +Y faces are halved
+    assert len(res.F) == 6
+    assert np.bincount(res.L, minlength=6).tolist() == [2, 0, 2, 0, 2, 0]
+    N, _ = face_normals(res.X, res.F)
+    N0, _ = face_normals(X, F)
+    # every face (half or untouched) has the normal and the label of one parent face
+    match = (N @ N0.T > 1 - 1e-12) & (res.L[:, None] == L[None, :])
+    assert match.any(axis=1).all()
+    assert signed_volume(res.X, res.F) == pytest.approx(signed_volume(X, F))
+    edges = adjacency.tet_edges(res.T)
+    assert not ((edges == [0, 3]).all(axis=1)).any()
+    assert len(refine.tied_edges(len(res.X), res.T, res.F, res.L)[0]) == 0
+
+
+def test_split_many_edges_of_a_tet_mesh_in_independent_rounds():
+    V, F = box((1.0, 1.0, 1.0), edge=0.25)
+    r = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    N, _ = face_normals(r.X, r.F)
+    L = labels.closest(N)
+    E = adjacency.tet_edges(r.T)[::3]  # many edges, often several per tet
+    res = refine.split_edges(r.X, r.T, r.F, L, E)
+    assert res.n_split == len(E) and res.rounds > 1
+    assert len(res.X) == len(r.X) + len(E)
+    assert (tet_volumes(res.X, res.T) > 0).all()
+    assert tet_volumes(res.X, res.T).sum() == pytest.approx(1.0)
+    Fb, _, _ = adjacency.boundary_facets(res.T)
+    assert np.array_equal(np.unique(np.sort(Fb, axis=1), axis=0), np.unique(np.sort(res.F, axis=1), axis=0))
+    Nn, _ = face_normals(res.X, res.F)
+    assert (labels.closest(Nn) == res.L).all()  # halves keep the label of their (planar) parent
+
+
+def test_plane_classes_of_a_box():
+    V, F = box((1.0, 1.0, 1.0), edge=0.5)
+    N, _ = face_normals(V, F)
+    L = labels.closest(N)
+    for d in range(3):
+        cls = refine.plane_classes(len(V), F, L, d)
+        assert cls.max() == 1  # two planes per axis
+        on = cls >= 0
+        assert np.allclose(V[on, d], np.where(cls[on] == 0, V[on, d].min(), V[on, d].max())) or np.allclose(
+            V[on, d], np.where(cls[on] == 1, V[on, d].min(), V[on, d].max()))
+
+
+def test_split_rejects_non_edges():
+    X, T, F, L = one_tet()
+    with pytest.raises(ValueError, match="not tet edges"):
+        refine.split_edges(np.vstack([X, [[5, 5, 5]]]), T, F, L, [[0, 4]])

@@ -1,0 +1,92 @@
+"""Tests of the foldover-free elliptic untangler (stages/mesh/untangle.py)."""
+import numpy as np
+import pytest
+
+from stages.mesh import untangle as U
+from stages.mesh.shapes import box
+from stages.tetrahedralize import tetrahedralize
+
+
+@pytest.fixture(scope="module")
+def cube():
+    V, F = box((1.0, 1.0, 1.0), edge=0.25)
+    r = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    return r.X, r.T, r.F
+
+
+@pytest.mark.parametrize("eps", [1e-3, 0.5])
+def test_gradient_matches_finite_differences(cube, eps):
+    X, T, _ = cube
+    G, w = U.reference_gradients(X, T)
+    rng = np.random.default_rng(1)
+    x = (X + 0.05 * rng.standard_normal(X.shape)).ravel()
+    E, g = U.energy_and_gradient(x, T, G, w, eps, 0.25)
+    d = rng.standard_normal(x.size)
+    h = 1e-6
+    Ep, _ = U.energy_and_gradient(x + h * d, T, G, w, eps, 0.25)
+    Em, _ = U.energy_and_gradient(x - h * d, T, G, w, eps, 0.25)
+    assert (Ep - Em) / (2 * h) == pytest.approx(g @ d, rel=1e-5)
+
+
+def test_identity_is_the_minimum_at_rest(cube):
+    X, T, _ = cube
+    G, w = U.reference_gradients(X, T)
+    det = U.determinants(X, T, G)
+    assert np.allclose(det, 1.0, atol=1e-12)
+    # at J = I with eps -> 0 the gradient vanishes (f = 3 / 1, g = 2 / 1 are stationary)
+    _, g = U.energy_and_gradient(X.ravel(), T, G, w, 1e-12, 0.25)
+    assert np.abs(g).max() < 1e-9
+
+
+def test_untangles_one_inverted_vertex_with_fixed_boundary(cube):
+    X, T, F = cube
+    G, w = U.reference_gradients(X, T)
+    boundary = np.unique(F)
+    inner = np.setdiff1d(np.arange(len(X)), boundary)
+    Xb = X.copy()
+    Xb[inner[0]] += 0.6 * (X[boundary].mean(axis=0) - X[inner[0]]) + np.array([0.3, 0.2, 0.1])
+    assert (U.determinants(Xb, T, G) <= 0).sum() >= 1
+    index = -np.ones((len(X), 3), dtype=np.int64)
+    index[inner] = np.arange(3 * len(inner)).reshape(-1, 3)
+    B, c = U.selection(index, Xb)
+    out = U.untangle(T, G, w, B, c, Xb[inner].ravel())
+    assert out.n_inverted == 0 and out.det.min() > 0
+    assert np.array_equal(out.X[boundary], Xb[boundary])  # fixed coordinates are exactly kept
+    assert out.converged
+    assert out.log.shape == (out.rounds, 5)
+
+
+def test_tied_variables_stay_tied(cube):
+    """A shared variable (one plane) keeps all its coordinates equal, as the polycube needs."""
+    X, T, F = cube
+    G, w = U.reference_gradients(X, T)
+    top = np.flatnonzero(np.isclose(X[:, 2], 1.0))
+    index = np.arange(3 * len(X)).reshape(-1, 3)
+    index[top, 2] = index[top[0], 2]
+    _, index = np.unique(index, return_inverse=True)
+    index = index.reshape(-1, 3)
+    rng = np.random.default_rng(3)
+    Xs = X + 0.08 * rng.standard_normal(X.shape)
+    Xs[top, 2] = 1.0
+    B, c = U.selection(index, np.zeros_like(X))
+    z0 = np.zeros(index.max() + 1)
+    z0[index.ravel()] = Xs.ravel()
+    out = U.untangle(T, G, w, B, c, z0, max_rounds=5)
+    assert np.ptp(out.X[top, 2]) == 0.0
+
+
+def test_hex_corner_tets_of_a_unit_cube_have_identity_frames():
+    P = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    H = np.arange(8, dtype=np.int32)[None]
+    T, G, w = U.hex_corner_tets(H, edge=1.0)
+    assert T.shape == (8, 4) and w.sum() == pytest.approx(1.0)
+    assert np.allclose(U.determinants(P, T, G), 1.0)
+    # a hex with one corner pushed through the opposite face has inverted corner tets; untangle the corner
+    Q = P.copy()
+    Q[6] = [0.3, 0.3, 0.2]
+    assert (U.determinants(Q, T, G) <= 0).any()
+    index = -np.ones((8, 3), dtype=np.int64)
+    index[6] = [0, 1, 2]
+    B, c = U.selection(index, Q)
+    out = U.untangle(T, G, w, B, c, Q[6])
+    assert out.n_inverted == 0

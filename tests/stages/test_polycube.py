@@ -1,0 +1,163 @@
+"""Tests of the polycube (position-driven) deformation stage (stages/polycube.py)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stages.mesh import labels, shapes
+from stages.mesh.errors import InvalidLabelingError, UntangleError
+from stages.mesh.simplices import face_normals, tet_volumes
+from stages.polycube import PolycubeResult, polycube
+from stages.tetrahedralize import tetrahedralize
+
+
+def tets(V, F):
+    r = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    return r.X, r.T, r.F
+
+
+def closest_labels(P, F):
+    N, _ = face_normals(P, F)
+    return labels.closest(N)
+
+
+def chart_spread(res):
+    """Max over charts of the spread of the chart coordinate along its axis (absolute)."""
+    ax = labels.axis(res.L)
+    coord = res.Xp[res.F, ax[:, None]]
+    nC = res.face2chart.max() + 1
+    hi = np.full(nC, -np.inf)
+    lo = np.full(nC, np.inf)
+    np.maximum.at(hi, res.face2chart, coord.max(axis=1))
+    np.minimum.at(lo, res.face2chart, coord.min(axis=1))
+    return float((hi - lo).max())
+
+
+def assert_valid_polycube(res, diag):
+    assert res.metrics.inverted_tets == 0 and res.metrics.flipped_boundary_faces == 0
+    assert (tet_volumes(res.Xp, res.T) > 0).all()
+    N, _ = face_normals(res.Xp, res.F)
+    assert (labels.fidelity(N, res.L) > 1 - 1e-9).all()  # every face is exactly axis-aligned, outward
+    assert chart_spread(res) <= 1e-9 * diag
+    assert res.metrics.max_nonplanarity_rel <= 1e-9
+
+
+@pytest.mark.parametrize("make", [lambda: shapes.box((2.0, 1.0, 0.6), edge=0.15), shapes.l_block,
+                                  shapes.staircase], ids=["box", "l_block", "staircase"])
+def test_axis_aligned_polycubes_are_kept(make):
+    X, T, F = tets(*make())
+    L = closest_labels(X, F)
+    res = polycube(X, T, F, L, X)
+    diag = float(np.linalg.norm(np.ptp(X, axis=0)))
+    assert_valid_polycube(res, diag)
+    assert res.metrics.n_split_edges == 0 and not res.metrics.untangled
+    assert np.abs(res.Xp - X).max() <= 1e-9 * diag  # already a polycube: Xp = X
+    assert res.metrics.max_distortion == pytest.approx(1.0, abs=1e-9)
+    nC = res.metrics.n_charts
+    assert res.chart_plane.shape == (nC,) and res.metrics.n_charts_planes <= nC
+
+
+def test_rotated_box_with_labels_of_the_unrotated_shape():
+    V, F = shapes.box((1.0, 0.7, 0.5), edge=0.1)
+    Vr, Fr = shapes.rotated(V, F, axis=(1, 2, 3), degrees=30)
+    X, T, Fb = tets(Vr, Fr)
+    Y, _ = shapes.rotated(X, np.zeros((0, 3), np.int32), axis=(1, 2, 3), degrees=-30)  # Y = X rotated back
+    L = closest_labels(Y, Fb)
+    res = polycube(X, T, Fb, L, Y)
+    diag = float(np.linalg.norm(np.ptp(X, axis=0)))
+    assert_valid_polycube(res, diag)
+    assert res.metrics.n_charts == 6
+    assert res.metrics.max_distortion == pytest.approx(1.0, abs=1e-6)  # a rigid motion of X
+    shift = (res.Xp - Y).mean(axis=0)
+    assert np.abs(res.Xp - Y - shift).max() <= 1e-6 * diag
+
+
+def test_thin_plate_keeps_positive_thickness():
+    X, T, F = tets(*shapes.thin_plate())
+    L = closest_labels(X, F)
+    res = polycube(X, T, F, L, X + 0.01 * np.sin(7 * X))  # a perturbed start, not the answer
+    diag = float(np.linalg.norm(np.ptp(X, axis=0)))
+    assert_valid_polycube(res, diag)
+    top = res.Xp[res.F[res.L == 4].ravel(), 2].min()
+    bottom = res.Xp[res.F[res.L == 5].ravel(), 2].max()
+    assert top - bottom > 0.5 * 0.05  # thickness 0.05 in X, kept to within a factor 2
+
+
+def test_torus_closest_labels_give_a_valid_polycube():
+    """The torus with closest-axis labels on X (10 charts) needs neither splitting nor untangling."""
+    X, T, F = tets(*shapes.torus(edge=0.2))
+    L = closest_labels(X, F)
+    res = polycube(X, T, F, L, X)
+    assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
+    assert res.metrics.n_charts == 10
+    assert res.metrics.min_det_ratio > 0
+
+
+def test_sphere_splits_tied_edges_and_reports_inversions_when_untangling_is_off():
+    X, T, F = tets(*shapes.sphere(edge=0.2))
+    L = closest_labels(X, F)
+    with pytest.raises(UntangleError, match="inverted tets") as info:
+        polycube(X, T, F, L, X, untangle=False)
+    assert info.value.n_inverted > 0 and len(info.value.charts) > 0
+    assert set(info.value.labels) <= set(labels.NAMES)
+
+
+@pytest.mark.slow
+def test_sphere_never_returns_an_inverted_polycube():
+    """Closest-axis labels on a coarse sphere: either a valid polycube or a clear UntangleError.
+
+    Known limitation (report): with tetgen at edge 0.2 one tet next to a polycube edge stays inverted.
+    """
+    X, T, F = tets(*shapes.sphere(edge=0.2))
+    L = closest_labels(X, F)
+    try:
+        res = polycube(X, T, F, L, X)
+    except UntangleError as err:
+        assert err.n_inverted + err.n_flipped > 0 and err.charts
+        pytest.xfail(f"sphere not untangled: {err}")
+    assert_valid_polycube(res, 2.0)
+    assert res.metrics.n_split_edges > 0
+
+
+@pytest.mark.slow
+def test_sphere_with_deform_and_graphcut_labels_is_untangled():
+    """The upstream path (deform -> graph-cut label, 6 charts): ARAP folds a few tets, the untangler
+    removes every inversion and the charts stay exactly planar."""
+    from stages.deform import deform
+    from stages.label import label
+
+    X, T, F = tets(*shapes.sphere(edge=0.2))
+    Y = deform(X, T, F).Y
+    lab = label(Y, F, X)
+    assert lab.metrics.labeling.valid
+    res = polycube(X, T, F, lab.L, Y)
+    assert_valid_polycube(res, 2.0)
+    assert res.metrics.n_charts == 6
+    assert res.metrics.n_inverted_before_untangle > 0 and res.metrics.untangled
+    assert res.metrics.min_det_ratio > 0
+
+
+def test_opposite_labels_in_one_plane_class_are_rejected():
+    X, T, F = tets(*shapes.box((1.0, 1.0, 1.0), edge=0.25))
+    L = closest_labels(X, F)
+    f = np.flatnonzero(L == 0)[0]
+    L[f] = 1  # a -X face inside the +X chart: +X and -X would be forced coplanar
+    with pytest.raises(InvalidLabelingError, match="opposite charts coplanar"):
+        polycube(X, T, F, L, X)
+
+
+def test_inputs_unchanged_and_result_types():
+    X, T, F = tets(*shapes.l_block())
+    L = closest_labels(X, F)
+    Y = X + 0.01
+    copies = [a.copy() for a in (X, T, F, L, Y)]
+    res = polycube(X, T, F, L, Y, iterations=3)
+    for a, b in zip((X, T, F, L, Y), copies):
+        assert np.array_equal(a, b)
+    assert isinstance(res, PolycubeResult)
+    assert res.Xp.dtype == np.float64 and res.T.dtype == np.int32 and res.F.dtype == np.int32
+    assert res.L.dtype == np.int8 and res.face2chart.dtype == np.int32
+    assert all(a.flags.c_contiguous for a in (res.X, res.T, res.F, res.L, res.Xp, res.chart_plane))
+    for v in dataclasses.asdict(res.metrics).values():
+        assert isinstance(v, (int, float, bool, str, list))
+    assert res.Xp is not Y and not np.shares_memory(res.X, X)
