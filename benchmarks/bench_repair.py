@@ -1,7 +1,8 @@
 """Timings of the repair stage: valid and infeasible labellings, ~20k triangles.
 
 Run: .venv/bin/python benchmarks/bench_repair.py [surface.obj ...]
-Closest-axis labels on the input geometry, X = Y (no deformation), one run each (timings vary with load).
+Closest-axis labels on the input geometry, X = Y (no deformation), one run each (timings vary with load:
+the process CPU time is printed next to the wall time; HiGHS runs single-threaded here).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ def load_obj(path):
 
 def bench(name, V, F, **kw):
     L = labels.closest(face_normals(V, F)[0])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         r = repair(V, F, L, V, **kw)
         m = r.metrics
@@ -39,7 +40,8 @@ def bench(name, V, F, **kw):
                   f"rounds {m.rounds} lp {m.lp_s:.2f}s valid {m.labeling.valid} converged {m.converged}")
     except RepairInfeasibleError as exc:
         status = f"RepairInfeasibleError axes {exc.axes}"
-    print(f"{name:32s} {len(F):7d} tris  {time.perf_counter() - t0:7.2f} s  {status}", flush=True)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"{name:32s} {len(F):7d} tris  {wall:7.2f} s  (cpu {cpu:6.2f} s)  {status}", flush=True)
 
 
 def main(paths):

@@ -5,8 +5,8 @@ the way around has a wall whose top and bottom are the same chart. Per axis d, a
 the faces labelled ±d can all be flat while every other face keeps a positive extent along e_d
 (:mod:`._axis_lp`); where it cannot, the LP's slack says where the height must jump, and a band of
 faces there is relabelled as a new wall: a step (:mod:`._bands`). Steps are the only edit, besides the
-local cleanup and the separation of opposite labels (:mod:`._opposite`), so the repaired labelling stays
-close to the input (:mod:`._loop`).
+local cleanup, the separation of opposite labels (:mod:`._opposite`) and the one-ring splitting of
+four-chart corners (:mod:`._corners`), so the repaired labelling stays close to the input (:mod:`._loop`).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from ._axis_lp import horizontal_classes
 from ._quick_polycube import quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 1
+VERSION = 2
 
 __all__ = ["repair", "RepairResult", "RepairMetrics", "VERSION"]
 

@@ -11,6 +11,9 @@ reference geometry G). Two problems are built from the same wall rows:
   of weight W * length; the optimum says where the height *must* jump (the step-placement LP of
   Sokolov-Ray §7). Infeasible iff the weighted slack exceeds tau.
 
+Both are skipped when h = G[:, d] already solves them (:func:`identity_heights`: the classes are flat in G,
+as in every fast polycube), and :func:`region_slack_lp` solves the slack LP on a sub-surface only.
+
 Wall rows are ``2A_t grad_t h . e_d >= 2A_t beta |P_t e_d|^2``; multiplying by 2A_t makes the
 coefficients ``(n_t x (p_{k+2} - p_{k+1}))_d``, O(edge length), which keeps HiGHS stable on
 near-degenerate faces (prototype, §4.8).
@@ -125,7 +128,29 @@ def feasibility(G, F, L, d, **row_options) -> Solve:
     if len(rows.faces) == 0:
         return Solve(np.zeros(k), 0, "trivial", 0, 0.0)
     M = _rows_matrix(rows, F, cls, k)
+    t0 = time.perf_counter()
+    h0 = identity_heights(G, d, cls, k, M, rows.rhs)
+    if h0 is not None:
+        return Solve(h0, 0, "identity", 0, time.perf_counter() - t0)
     return _solve(np.zeros(k), -M, -rows.rhs, None, None, (None, None), allow_infeasible=True)
+
+
+def identity_heights(G, d, cls, k, M, rhs, *, rel: float = 1e-9):
+    """(k,) class heights G[:, d] when they solve the wall rows exactly, else None (an exact shortcut).
+
+    The rows are tight on h = G[:, d] (``2A grad G_d . e_d = 2A |P e_d|^2``), so wherever the classes are
+    flat along d in G -- always in a fast polycube of the current labels (§4.2) -- this h is feasible with
+    zero slack and minimal wall stretch: an optimum of both LPs, found without HiGHS.
+    """
+    z = G[:, d]
+    cnt = np.bincount(cls, minlength=k)
+    h = np.bincount(cls, weights=z, minlength=k) / np.maximum(cnt, 1)
+    scale = max(float(np.abs(z).max(initial=0.0)), 1e-300)
+    if np.abs(z - h[cls]).max(initial=0.0) > rel * scale:
+        return None
+    if len(rhs) and (rhs - M @ h).max() > rel * max(float(np.abs(rhs).max()), 1e-300):
+        return None
+    return h
 
 
 def slack_lp(surf, G, L, d, *, free=None, W: float = 1e4, tie_break=None,
@@ -154,13 +179,19 @@ def slack_lp(surf, G, L, d, *, free=None, W: float = 1e4, tie_break=None,
     other axes: the total variation of h measured in the L1 norm of the chart plane. It is zero iff the
     chart is flat, and it makes an axis-aligned cut of length c and height gamma cost gamma c, a
     diagonal one sqrt(2) gamma c: the LP prefers the cuts that are polycube walls (the per-edge slack
-    of §4.3 instead prefers cuts along the triangulation's diagonals).
-    """
+    of §4.3 instead prefers cuts along the triangulation's diagonals).    """
     F = surf.F
     nV = len(G)
     hor = labels.axis(L) == d
     free = hor if free is None else (free & hor)
     rows = wall_rows(G, F, L, d, **row_options)
+    t0 = time.perf_counter()
+    k_all, cls_all = horizontal_classes(F, L, d, nV)
+    h0 = identity_heights(G, d, cls_all, k_all, _rows_matrix(rows, F, cls_all, k_all), rows.rhs)
+    if h0 is not None:  # every horizontal face flat in G and the rows hold: zero slack, no LP needed
+        faces = np.flatnonzero(free).astype(np.int32)
+        solve = Solve(None, 0, "identity", 0, time.perf_counter() - t0)
+        return SlackLP(d, h0[cls_all], faces, np.zeros(len(faces)), 0.0, tau, True, solve)
     k, cls = horizontal_classes(F, L, d, nV, faces=hor & ~free)
     faces = np.flatnonzero(free).astype(np.int32)
     nS = len(faces)
@@ -220,3 +251,45 @@ def _gauge(F, cls, k):
     _, comp = union_find.classes(nV, pairs)
     first_vertex = np.unique(comp, return_index=True)[1]
     return np.unique(cls[first_vertex])
+
+
+def region_slack_lp(surf, G, L, d, region, *, free=None, tie_break=None, tau: float, **options) -> SlackLP:
+    """:func:`slack_lp` on the sub-surface of the faces ``region`` (nF,) bool, returned at full size.
+
+    The conflicting region of an infeasible axis (the charts on its ascending loops and the walls
+    around the loop arcs, algorithm.md §4.9) carries the whole jump; the walls and charts outside it
+    only add columns. Dropping them relaxes the LP, so its slack is a lower bound of the full one
+    (the caller falls back to the full LP when it is not infeasible). Outside the region, ``h`` is 0
+    on walls and constant on every horizontal class; ``tv`` is 0 there.
+    """
+    F = surf.F
+    sub = np.flatnonzero(region)
+    used = np.zeros(surf.nV, dtype=bool)
+    used[F[sub].ravel()] = True
+    vert = np.flatnonzero(used)
+    remap = np.full(surf.nV, -1, dtype=np.int32)
+    remap[vert] = np.arange(len(vert), dtype=np.int32)
+    part = _SubSurface(surf.V[vert], remap[F[sub]])
+    lp = slack_lp(part, G[vert], L[sub], d, free=None if free is None else free[sub],
+                  tie_break=None if tie_break is None else tie_break[sub], tau=tau, **options)
+    h = np.zeros(surf.nV)
+    h[vert] = lp.h
+    k, cls = horizontal_classes(F, L, d, surf.nV)
+    hor = labels.axis(L) == d
+    fixed = hor if free is None else hor & ~free
+    flat = np.zeros(surf.nV, dtype=bool)
+    flat[F[fixed].ravel()] = True  # vertices of merged classes: one height per class, as in slack_lp
+    mean = np.bincount(cls[flat], weights=h[flat], minlength=k) / np.maximum(np.bincount(cls[flat], minlength=k), 1)
+    h[flat] = mean[cls[flat]]
+    faces = np.flatnonzero(hor if free is None else free & hor).astype(np.int32)
+    tv = np.zeros(len(F))
+    tv[sub[lp.faces]] = lp.tv
+    return SlackLP(d, h, faces, tv[faces], lp.slack, tau, lp.feasible, lp.solve)
+
+
+@dataclass(frozen=True)
+class _SubSurface:
+    """The two fields of a Surface that :func:`slack_lp` reads."""
+
+    V: np.ndarray
+    F: np.ndarray

@@ -1,10 +1,12 @@
 """Outer loop of the label repair (algorithm.md §4.7; Sokolov-Ray Algorithm 1) on a surface (V, F, L).
 
 round: local cleanup -> opposite-label bands -> per-axis feasibility LP (merged chart unknowns, the fast
-path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack LP, one step per
-horizontal chart, fast-polycube update of the reference geometry G -> repeat. Stops when every axis is
-feasible, after ``max_rounds`` rounds, or when a (charts, boundaries, corners, invalidity) signature
-repeats (validity-first's guard against cycling).
+path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack LP (on the
+conflicting region of the ascending loops first, §4.9), one step per horizontal chart, fast-polycube
+update of the reference geometry G -> repeat. Stops when every axis is feasible, after ``max_rounds``
+rounds, or when a (charts, boundaries, corners, invalidity) signature repeats (validity-first's guard
+against cycling). Once every axis is feasible, strictly invalid corners are split by one-ring relabels
+that do not collapse walls of the fast polycube (:mod:`._corners`).
 """
 from __future__ import annotations
 
@@ -12,11 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..mesh.errors import StageFailedError
 from ..mesh.label_cleanup import cleanup, invalidity_count
 from ..mesh.labeling_graph import labeling_graph
 from . import _axis_lp, _bands, _opposite
+from ._corners import split_corners
 from ._quick_polycube import quick_polycube
 from ._surface import Surface
+from ._witness import conflict_region
 
 
 @dataclass(frozen=True)
@@ -32,6 +37,8 @@ class Options:
     max_rings: int = 3
     max_chart_fraction: float = 0.3
     cleanup: bool = True
+    split_corners: bool = True   # final one-ring fan relabels at strictly invalid corners (§4.5.6), counted as cleanup
+    lp_region_rings: int = 3     # slack LP on the loop region widened by this many vertex rings; < 0: whole surface
 
 
 @dataclass
@@ -93,6 +100,8 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         out.rounds = rnd + 1
         if not bad:
             out.infeasible_after = []
+            if opt.split_corners:
+                _split_corners(Y, F, TT, out)
             return out
         g = labeling_graph(Y, F, out.L, TT=TT)
         sig = (g.n_charts, g.n_boundaries, g.n_corners, invalidity(out.L), tuple(bad))
@@ -115,9 +124,7 @@ def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:
     F = surf.F
     g = labeling_graph(Y, F, out.L, TT=surf.TT)
     eps = _bands.placement_tie_break(surf, g.facet2chart, g.corners, eps=opt.tie_break)
-    lp = _axis_lp.slack_lp(surf, out.G, out.L, d, W=opt.W, tie_break=eps, tau=tau, eta=opt.eta, beta=opt.beta)
-    out.lp_s += lp.solve.seconds
-    out.lp_retries += lp.solve.retries
+    lp = _slack_lp(surf, d, opt, eps, tau, out)
     if lp.feasible:
         out.lp_disagreements += 1  # the feasibility LP said infeasible: tolerance trouble
         return 0
@@ -129,3 +136,45 @@ def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:
     out.steps.extend((s, f, rnd) for s, f in zip(steps, placed))
     out.G = quick_polycube(Y, F, out.L).P
     return len(steps)
+
+
+def _slack_lp(surf, d, opt, eps, tau, out: Outcome):
+    """Slack LP of axis d on the conflicting region (§4.9), or on the whole surface when the region is
+    not found, is everything, or its (relaxed) LP shows no conflict."""
+    kw = dict(W=opt.W, tie_break=eps, tau=tau, eta=opt.eta, beta=opt.beta)
+    part = conflict_region(surf, out.G, out.L, d, rings=opt.lp_region_rings) if opt.lp_region_rings >= 0 else None
+    if part is not None and not part[0].all():
+        try:
+            lp = _axis_lp.region_slack_lp(surf, out.G, out.L, d, part[0], free=part[1], **kw)
+        except StageFailedError:  # HiGHS trouble on the sub-surface: the whole surface decides
+            lp = None
+        if lp is not None:
+            out.lp_s += lp.solve.seconds
+            out.lp_retries += lp.solve.retries
+            if not lp.feasible:
+                return lp
+    lp = _axis_lp.slack_lp(surf, out.G, out.L, d, **kw)
+    out.lp_s += lp.solve.seconds
+    out.lp_retries += lp.solve.retries
+    return lp
+
+
+def _split_corners(Y, F, TT, out: Outcome):
+    """Final pass: split strictly invalid corners. An edit is kept only if the fast polycube of the labels
+    gets at most two more flipped or degenerate faces per relabelled face (a split that ties a wall to a
+    horizontal chart collapses the wall: a jump of the order of the wall's face count)."""
+    state = {"L": out.L, "flipped": None}
+
+    def accept(Lx, d):
+        if state["flipped"] is None:  # only when some corner is invalid
+            state["flipped"] = quick_polycube(Y, F, out.L).n_flipped
+        n = quick_polycube(Y, F, Lx).n_flipped
+        if n > state["flipped"] + 2 * int((Lx != state["L"]).sum()):
+            return False
+        state.update(L=Lx, flipped=n)
+        return True
+
+    Lk, n_fans = split_corners(Y, F, out.L, TT, accept=accept)
+    if n_fans:
+        out.cleanup_changed += int((Lk != out.L).sum())
+        out.L = Lk

@@ -83,3 +83,31 @@ def ascending_loops(G, F, L, d, *, rise_rel: float = 0.5, steep_deg: float = 30.
     w_hor = hor_faces[loop[scc[cls[F[hor_faces, 0]]]]].astype(np.int32)
     w_wall = np.unique(face[inner & loop[scc[lo]]]).astype(np.int32)
     return Witness(d, w_hor, w_wall, int(loop.sum()))
+
+
+def conflict_region(surf, G, L, d, *, rings: int):
+    """Faces of the conflicting region of dimension ``d`` and its free horizontal faces, or None.
+
+    The region is the horizontal faces on ascending loops plus the wall faces carrying loop arcs,
+    widened by ``rings`` vertex rings over the whole surface (algorithm.md §4.9: restrict the slack LP
+    to the loop charts and their walls). The free faces are the loop charts' faces: the other charts
+    of the region stay flat. None when no loop is found (the witness is a heuristic: the caller then
+    solves on the whole surface).
+
+    Returns
+    -------
+    region : (nF,) bool; free : (nF,) bool
+    """
+    F = surf.F
+    w = ascending_loops(G, F, L, d, ell=surf.ell)
+    if w.n_loops == 0:
+        return None
+    free = np.zeros(len(F), dtype=bool)
+    free[w.horizontal_faces] = True
+    region = free.copy()
+    region[w.wall_faces] = True
+    for _ in range(rings):  # vertex-ring dilation, one sparse gather per ring
+        on = np.zeros(surf.nV, dtype=bool)
+        on[F[region].ravel()] = True
+        region = on[F].any(axis=1)
+    return region, free

@@ -78,3 +78,44 @@ def test_wall_rows_identity_is_tight():
     lhs = np.einsum("rk,rk->r", rows.coef, V[F[rows.faces], 2])
     assert np.allclose(lhs, rows.rhs, atol=1e-12)
     assert rows.n_degenerate == 0
+
+
+def test_flat_classes_are_certified_without_highs():
+    # in a fast polycube of the labels the d-charts are flat, so h = G[:, d] solves both LPs exactly
+    from stages.repair._quick_polycube import quick_polycube
+
+    V, F = shapes.square_ring()
+    s, L, tau = setup(V, F)
+    G = quick_polycube(V, F, L).P
+    for d in range(3):
+        sol = _axis_lp.feasibility(G, F, L, d)
+        assert sol.status == 0 and sol.method == "identity"
+        lp = _axis_lp.slack_lp(s, G, L, d, tau=tau)
+        assert lp.feasible and lp.slack == 0.0 and lp.solve.method == "identity"
+    # the input geometry is not flat: HiGHS decides (and finds the Z conflict)
+    assert _axis_lp.feasibility(V, F, L, 2).method != "identity"
+
+
+def test_region_lp_matches_the_full_lp_on_the_ring():  # §4.9 restriction to the conflicting region
+    from stages.repair._witness import conflict_region
+
+    V, F = shapes.square_ring()
+    s, L, tau = setup(V, F)
+    region, free = conflict_region(s, V, L, 2, rings=3)
+    assert 0 < region.sum() < len(F) and (L[free] == 4).all()
+    part = _axis_lp.region_slack_lp(s, V, L, 2, region, free=free, tau=tau)
+    full = _axis_lp.slack_lp(s, V, L, 2, tau=tau)
+    assert not part.feasible and part.slack == pytest.approx(full.slack, rel=1e-6)
+    assert part.h.shape == (s.nV,) and part.tv.shape == part.faces.shape
+    # the jump lies on the loop chart; every other horizontal face stays flat
+    hF = part.h[F]
+    jumped = np.flatnonzero((hF.max(axis=1) - hF.min(axis=1) > 1e-6) & (labels.axis(L) == 2))
+    assert jumped.size and free[jumped].all()
+
+
+def test_feasible_axes_have_no_conflict_region():
+    from stages.repair._witness import conflict_region
+
+    V, F = shapes.box()
+    s, L, _ = setup(V, F)
+    assert all(conflict_region(s, V, L, d, rings=3) is None for d in range(3))

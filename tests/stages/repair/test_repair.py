@@ -90,9 +90,10 @@ def test_screw_gets_a_step_on_each_helical_chart():  # T5
     assert all_feasible(V, Fs, r.L)
     # a band on the +Z top and on the -Z bottom of the thread
     assert {4, 5} <= set(L[r.step_faces].tolist())
-    # the input has two strict corner violations at the thread start (it is only relaxed-valid);
-    # the repair keeps relaxed validity and introduces no chart or boundary violation
-    assert before.valid_relaxed and m.labeling.valid_relaxed
+    # the input has two strict corner violations at the thread start (it is only relaxed-valid); the
+    # corner splitting gives each of them and each band end on the core edge two valence-3 corners
+    assert before.valid_relaxed and before.invalid_corners == 2
+    assert m.labeling.valid and m.converged
     assert m.labeling.invalid_charts == 0 and m.labeling.invalid_boundaries == 0
 
 
@@ -226,3 +227,12 @@ def test_label_noise_on_cube_unions_is_cleaned_without_steps(sample, seed):
     L[idx] = (L[idx] + rng.integers(1, 6, len(idx))) % 6
     r = repair(V, F, L, V)
     assert r.metrics.steps_inserted == 0 and r.metrics.infeasible_axes_after == []
+
+
+def test_region_lp_gives_the_whole_surface_result(ring):  # §4.9: the restriction is a speed-up only
+    from stages.repair import _loop, _surface
+
+    X, F, L, r = ring
+    surf, _ = _surface.compact(X, F)
+    whole = _loop.run(surf, X[surf.vert], L, _loop.Options(lp_region_rings=-1))
+    assert np.array_equal(whole.L, r.L) and len(whole.steps) == r.metrics.steps_inserted == 1
