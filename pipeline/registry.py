@@ -42,7 +42,7 @@ UNIT = (0.0, 1.0)
 ALL_STAGES = (
     Stage("tetrahedralize", "stages.tetrahedralize", "tetrahedralize",
           {"V": "input.V", "F": "input.F", "T": "input.T"},
-          {"edge_length_rel": (1e-3, 100.0), "edge_length_abs": POS, "min_edge_length_diag": (0.0, 0.5), "epsilon": (1e-6, 0.1),
+          {"edge_length_rel": (1e-3, 100.0), "edge_length_abs": POS, "min_edge_length_diag": (0.0, 0.5), "max_input_faces": (0, None), "epsilon": (1e-6, 0.1),
            "threads": (0, 256), "max_opt_iter": (1, 10000), "timeout_s": (1.0, None)}),
     Stage("deform", "stages.deform", "deform",
           {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F"},
@@ -67,7 +67,7 @@ ALL_STAGES = (
           {"X": "polycube.X", "T": "polycube.T", "point_tet": "voxelize.point_tet",
            "point_bary": "voxelize.point_bary", "H": "voxelize.H"}),
     Stage("postprocess", "stages.postprocess", "postprocess",
-          {"P": "mapback.P", "H": "mapback.H", "X": "tetrahedralize.X", "F": "tetrahedralize.F"},
+          {"P": "mapback.P", "H": "mapback.H", "X": "input.V", "F": "input.F"},
           {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0)}),
 )
 

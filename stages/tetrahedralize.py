@@ -20,7 +20,7 @@ from .mesh import adjacency, checks
 from .mesh.errors import StageFailedError
 from .mesh.simplices import mean_edge_length, scaled_jacobian_tets, tet_volumes
 
-VERSION = 1
+VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,7 @@ class TetrahedralizeMetrics:
     mean_tet_sj: float
     hausdorff_rel: float    # vertex-sampled symmetric Hausdorff(tet boundary, input) / bbox diagonal
     mean_edge: float        # mean boundary edge length (the unit of relative tolerances downstream)
+    meshed_faces: int       # triangles given to the tet mesher (fewer than the input when simplified)
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ def tetrahedralize(
     edge_length_rel: float = 1.0,
     edge_length_abs: float = 0.0,
     min_edge_length_diag: float = 0.02,
+    max_input_faces: int = 6000,
     epsilon: float = 1e-3,
     threads: int = 0,
     max_opt_iter: int = 80,
@@ -74,6 +76,11 @@ def tetrahedralize(
     min_edge_length_diag : float
         Lower bound of the relative target, as a fraction of the bbox diagonal, so that finely
         tessellated inputs do not give huge tet meshes (0 disables; ignored with ``edge_length_abs``).
+    max_input_faces : int
+        Surfaces with more triangles are simplified (quadric decimation) before meshing, because
+        fTetWild's envelope tests make it minutes slower on dense inputs (18.5k faces: > 15 min,
+        4k: 35 s). Later stages project onto the original surface, so the hex mesh keeps its
+        fidelity; ``hausdorff_rel`` reports the tet boundary's distance. 0 = never simplify.
     epsilon : float
         pytetwild envelope, relative to the bbox diagonal.
     threads : int
@@ -94,16 +101,18 @@ def tetrahedralize(
         remap[used] = np.arange(len(used), dtype=np.int32)
         X, T = X[used], remap[T]
         used_backend = "input"
+        Fm = F
     else:
         diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+        Vm, Fm = _simplify(V, F, max_input_faces) if 0 < max_input_faces < len(F) else (V, F)
         if edge_length_abs > 0:
             target = edge_length_abs
         else:
-            target = max(edge_length_rel * mean_edge_length(V, F), min_edge_length_diag * diag)
+            target = max(edge_length_rel * mean_edge_length(Vm, Fm), min_edge_length_diag * diag)
         if backend == "pytetwild":
-            X, T = _run_pytetwild(V, F, target / diag, epsilon, threads, max_opt_iter, timeout_s)
+            X, T = _run_pytetwild(Vm, Fm, target / diag, epsilon, threads, max_opt_iter, timeout_s)
         elif backend == "tetgen":
-            X, T = _run_tetgen(V, F, target)
+            X, T = _run_tetgen(Vm, Fm, target)
         else:
             raise ValueError(f"backend must be one of {{'pytetwild', 'tetgen'}}, got {backend!r}.")
         used_backend = backend
@@ -122,8 +131,21 @@ def tetrahedralize(
         mean_tet_sj=float(sj.mean()),
         hausdorff_rel=_hausdorff_rel(X, Fb, V, F),
         mean_edge=mean_edge_length(X, Fb),
+        meshed_faces=int(len(Fm)),
     )
     return TetrahedralizeResult(X=X, T=T, F=np.ascontiguousarray(Fb), bface_tet=bface_tet, metrics=metrics)
+
+
+def _simplify(V, F, n_faces):
+    """Quadric decimation of (V, F) to about ``n_faces`` triangles (vtkQuadricDecimation via pyvista)."""
+    import pyvista as pv
+
+    mesh = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+    out = mesh.decimate(1.0 - n_faces / len(F), volume_preservation=True)
+    Fs = out.faces.reshape(-1, 4)[:, 1:]
+    if len(Fs) == 0:
+        raise StageFailedError("surface simplification produced no triangles; set max_input_faces = 0.")
+    return np.ascontiguousarray(out.points, dtype=np.float64), np.ascontiguousarray(Fs, dtype=np.int32)
 
 
 def _hausdorff_rel(XA, FA, XB, FB):

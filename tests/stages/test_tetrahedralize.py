@@ -57,3 +57,14 @@ def test_inputs_are_not_mutated(lblock):
     V0, F0 = V.copy(), F.copy()
     tetrahedralize(V, F, backend="tetgen")
     assert np.array_equal(V, V0) and np.array_equal(F, F0)
+
+
+def test_dense_input_is_simplified_before_meshing():
+    V, F = shapes.sphere(radius=1.0, edge=0.06)
+    assert len(F) > 2000
+    r = tetrahedralize(V, F, backend="pytetwild", max_input_faces=600)
+    assert r.metrics.meshed_faces <= 660  # decimation lands near its target
+    assert (tet_volumes(r.X, r.T) > 0).all()
+    # a 600-face sphere chords the original by about (edge^2 / 8r): well under 1% of the diagonal
+    assert r.metrics.hausdorff_rel < 5e-3
+    assert signed_volume(r.X, r.F) == pytest.approx(signed_volume(V, F), rel=0.03)
