@@ -12,6 +12,7 @@ from pipeline import bench, registry
 from pipeline.errors import ConfigError
 from pipeline.files import write_obj
 from stages.mesh import shapes
+from stages.postprocess import HexQuality as Hex
 from stages.mesh.errors import InvalidLabelingError, StageFailedError
 
 VERSION = 1
@@ -34,16 +35,6 @@ class RepairM:
     steps_inserted: int
     infeasible_axes_before: int
     infeasible_axes_after: int
-
-
-@dataclass(frozen=True)
-class Hex:
-    count: int
-    min_scaled_jacobian: float
-    mean_scaled_jacobian: float
-    inverted: int
-    below_0_2: int
-    hausdorff_rel: float
 
 
 @dataclass(frozen=True)

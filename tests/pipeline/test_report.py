@@ -15,19 +15,10 @@ import pytest
 from pipeline import config, registry, report, runner
 from pipeline.files import write_obj
 from stages.mesh import shapes
+from stages.postprocess import HexQuality
 
 VERSION = 1
 CHROMIUM = Path("/usr/bin/chromium")
-
-
-@dataclass(frozen=True)
-class HexQuality:
-    count: int
-    min_scaled_jacobian: float
-    mean_scaled_jacobian: float
-    inverted: int
-    below_0_2: int
-    hausdorff_rel: float
 
 
 @dataclass(frozen=True)
