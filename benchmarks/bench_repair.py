@@ -2,7 +2,9 @@
 
 Run: .venv/bin/python benchmarks/bench_repair.py [surface.obj ...]
 Closest-axis labels on the input geometry, X = Y (no deformation), one run each (timings vary with load:
-the process CPU time is printed next to the wall time; HiGHS runs single-threaded here).
+the process CPU time is printed next to the wall time; HiGHS runs single-threaded here). ``flipped``: faces
+of the fast polycube of the result that are folded or degenerate (input -> result, and per X, Y, Z
+coordinate of the result); a result that stays infeasible is printed, not raised.
 """
 from __future__ import annotations
 
@@ -34,10 +36,12 @@ def bench(name, V, F, **kw):
     L = labels.closest(face_normals(V, F)[0])
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        r = repair(V, F, L, V, **kw)
+        r = repair(V, F, L, V, raise_infeasible=False, **kw)
         m = r.metrics
         status = (f"before {m.infeasible_axes_before} after {m.infeasible_axes_after} steps {m.steps_inserted} "
-                  f"rounds {m.rounds} lp {m.lp_s:.2f}s valid {m.labeling.valid} converged {m.converged}")
+                  f"rounds {m.rounds} lp {m.lp_s:.2f}s valid {m.labeling.valid} converged {m.converged} "
+                  f"flipped {m.quick_polycube_flipped_before} -> {m.quick_polycube_flipped} "
+                  f"{m.quick_polycube_flipped_axes}")
     except RepairInfeasibleError as exc:
         status = f"RepairInfeasibleError axes {exc.axes}"
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

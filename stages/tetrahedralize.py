@@ -120,7 +120,6 @@ def tetrahedralize(
     T = np.ascontiguousarray(T, dtype=np.int32)
     checks.require_positive_tets(X, T, name="tet mesh")
     Fb, bface_tet, _ = adjacency.boundary_facets(T)
-    # keep only vertices in tets and renumber so boundary vertices come first (handy for surface arrays)
     sj = scaled_jacobian_tets(X, T)
     metrics = TetrahedralizeMetrics(
         backend=used_backend,

@@ -7,6 +7,14 @@ the faces labelled ±d can all be flat while every other face keeps a positive e
 faces there is relabelled as a new wall: a step (:mod:`._bands`). Steps are the only edit, besides the
 local cleanup, the separation of opposite labels (:mod:`._opposite`) and the one-ring splitting of
 four-chart corners (:mod:`._corners`), so the repaired labelling stays close to the input (:mod:`._loop`).
+
+Every LP, before and after edits, runs in the deformed input Y, where the normals agree with the input
+labels; an edited face (a step band is horizontal in Y but labelled as a wall) gets the wall row implied
+by its label (§4.3 item 3). An axis is reported feasible only when that LP is: the fast polycube of the
+labels (§4.2) is no longer the LP geometry, because its own coordinates solve every LP on it by
+construction (it hides a missing step by folding the wall, and folded walls carry no row there). It is
+kept as a witness: ``quick_polycube_flipped`` (and per axis ``quick_polycube_flipped_axes``) counts the
+faces it folds.
 """
 from __future__ import annotations
 
@@ -20,10 +28,10 @@ from ..mesh.labels import NAMES
 from ..mesh.validity import LabelingReport, check_labeling
 from . import _loop, _surface
 from ._axis_lp import horizontal_classes
-from ._quick_polycube import quick_polycube
+from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 2
+VERSION = 3
 
 __all__ = ["repair", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -32,7 +40,7 @@ __all__ = ["repair", "RepairResult", "RepairMetrics", "VERSION"]
 class RepairMetrics:
     enabled: bool
     infeasible_axes_before: list       # axes (0..2) whose feasibility LP fails on the input labelling
-    infeasible_axes_after: list        # the same on the result (empty when repaired)
+    infeasible_axes_after: list        # the same on the result, in Y with label-implied rows (empty when repaired)
     steps_inserted: int
     triangles_relabeled: int           # faces whose label differs from the input
     rounds: int
@@ -42,7 +50,9 @@ class RepairMetrics:
     opposite_bands: int
     cleanup_changed: int               # faces relabelled by the local cleanup
     stopped_by_guard: bool             # a labelling signature repeated
-    quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result
+    quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result (after repair)
+    quick_polycube_flipped_before: int  # the same for the input labelling
+    quick_polycube_flipped_axes: list  # faces of the result's fast polycube folded by its X, Y, Z coordinate
     converged: bool                    # every axis feasible and the labelling strictly valid
     labeling: LabelingReport           # validity of the result (on Y)
 
@@ -75,6 +85,7 @@ def repair(
     tie_break: float = 0.1,
     max_rings: int = 3,
     max_chart_fraction: float = 0.3,
+    raise_infeasible: bool = False,
 ) -> RepairResult:
     """Make every axis of the labelling ``L`` feasible by inserting steps (Sokolov-Ray).
 
@@ -87,7 +98,7 @@ def repair(
     L : (nF,) int8
         Input labels 0..5 (from the label stage).
     Y : (nX, 3) float64
-        Deformed positions of X (the rotation-driven deformation): the first reference geometry.
+        Deformed positions of X (the rotation-driven deformation): the reference geometry of every LP.
     enabled : bool
         False returns ``L`` unchanged, still reporting ``infeasible_axes_before``.
     max_rounds : int
@@ -97,7 +108,8 @@ def repair(
     W : float
         Cost of a height jump per unit cut length (Sokolov-Ray's 10000).
     eta : float
-        Walls with 1 - (n . e_d)^2 < eta in G carry no constraint (nearly horizontal).
+        Walls with 1 - (n . e_d)^2 < eta in Y (nearly horizontal, e.g. a step band) get the row implied by
+        their label instead of the projected-e_d row; so do walls whose label is not their closest axis.
     beta : float
         Minimum height growth rate on walls.
     tau_rel : float
@@ -108,6 +120,11 @@ def repair(
         Maximum half width of a step band, in mean edge lengths.
     max_chart_fraction : float
         A band never covers more than this fraction of its chart's area.
+    raise_infeasible : bool
+        True raises RepairInfeasibleError when an axis stays infeasible; False (default) returns the
+        partly repaired labelling with ``infeasible_axes_after`` non-empty and ``converged`` False, so
+        the polycube stage decides: it either realises the labelling without inversions or fails with
+        a clear UntangleError (it never returns a folded polycube).
 
     Returns
     -------
@@ -116,7 +133,7 @@ def repair(
     Raises
     ------
     RepairInfeasibleError
-        (``enabled`` only) when some axis is still infeasible after the rounds: carries ``axes`` and the
+        (``enabled`` and ``raise_infeasible`` only) when some axis is still infeasible after the rounds: carries ``axes`` and the
         ``witness_faces`` of an ascending loop. A labelling that is feasible but not strictly valid is
         returned with ``converged = False`` (the polycube stage can still deform it).
 
@@ -139,13 +156,15 @@ def repair(
     if enabled:
         out = _loop.run(surf, Ys, L, opt)
     else:
-        out = _loop.Outcome(L=L.copy(), G=Ys)
+        out = _loop.Outcome(L=L.copy())
         out.infeasible_before = _loop.infeasible_axes(Ys, surf.F, L, opt, out)
         out.infeasible_after = list(out.infeasible_before)
-    if enabled and out.infeasible_after:
+    if enabled and raise_infeasible and out.infeasible_after:
         raise _infeasible_error(surf, Ys, out)
     report = check_labeling(Ys, surf.F, out.L)
-    flipped = quick_polycube(Ys, surf.F, out.L).n_flipped
+    q = quick_polycube(Ys, surf.F, out.L)
+    flipped = (q.n_flipped, quick_polycube(Ys, surf.F, L).n_flipped,
+               flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist())
     result = _result(out, L, report, flipped, enabled)
     if strict.ON:
         _check_result(result, len(F))
@@ -169,7 +188,9 @@ def _result(out, L0, report, flipped, enabled) -> RepairResult:
         opposite_bands=int(out.opposite_bands),
         cleanup_changed=int(out.cleanup_changed),
         stopped_by_guard=bool(out.stopped_by_guard),
-        quick_polycube_flipped=int(flipped),
+        quick_polycube_flipped=int(flipped[0]),
+        quick_polycube_flipped_before=int(flipped[1]),
+        quick_polycube_flipped_axes=[int(n) for n in flipped[2]],
         converged=bool(enabled and not out.infeasible_after and report.valid),
         labeling=report,
     )
@@ -195,8 +216,11 @@ def _infeasible_error(surf, Ys, out) -> RepairInfeasibleError:
         loop_labels = sorted({NAMES[x] for x in out.L[w.horizontal_faces].tolist()})
         parts.append(f"{'XYZ'[d]} ({w.n_loops} ascending loops through {len(w.horizontal_faces)} faces of "
                      f"{loop_labels} charts, first faces {first(w.horizontal_faces)})")
+    q = quick_polycube(Ys, surf.F, out.L)
+    per_axis = flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist()
     return RepairInfeasibleError(
-        f"L stays infeasible after {out.rounds} rounds and {len(out.steps)} steps along "
+        f"L stays infeasible after {out.rounds} rounds and {len(out.steps)} steps (its fast polycube folds "
+        f"{q.n_flipped} of {len(surf.F)} faces, {per_axis} by X, Y, Z) along "
         f"{', '.join(parts)}. Raise repair.max_rounds, fix the labelling there, or run with repair.enabled = false "
         "to see the unrepaired result.",
         axes=out.infeasible_after,

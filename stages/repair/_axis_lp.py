@@ -16,7 +16,10 @@ as in every fast polycube), and :func:`region_slack_lp` solves the slack LP on a
 
 Wall rows are ``2A_t grad_t h . e_d >= 2A_t beta |P_t e_d|^2``; multiplying by 2A_t makes the
 coefficients ``(n_t x (p_{k+2} - p_{k+1}))_d``, O(edge length), which keeps HiGHS stable on
-near-degenerate faces (prototype, §4.8).
+near-degenerate faces (prototype, §4.8). A wall whose label is not the closest axis of its normal in G
+(an edit: a step band is horizontal in G) gets the row of its label-implied upward direction instead
+(:func:`label_directions`, §4.3 item 3, strict: rate >= beta), and the closest-axis walls touching such a
+face only must not descend (rate >= 0: G does not show the new chart corners at a band's ends).
 """
 from __future__ import annotations
 
@@ -42,8 +45,8 @@ class WallRows:
     faces: np.ndarray      # (nR,) int32 wall faces with a constraint
     coef: np.ndarray       # (nR, 3) float64 coefficients of the three vertices
     rhs: np.ndarray        # (nR,) float64
-    n_degenerate: int      # walls skipped: tiny area or normal against the label in G
-    n_transition: int      # walls skipped: nearly horizontal in G (pi < eta)
+    n_degenerate: int      # walls skipped: tiny area, or normal nearly opposite to the label, in G
+    n_transition: int      # walls whose label is not the closest axis in G: label-implied rows
 
 
 @dataclass(frozen=True)
@@ -75,19 +78,59 @@ class SlackLP:
     solve: Solve
 
 
-def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: float = 1e-10) -> WallRows:
-    """Rows of the monotone-wall inequality for every usable wall face of dimension ``d`` in G."""
+def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: float = 1e-10,
+              min_fidelity: float = -0.5, min_agree: float = 0.5, edited=None) -> WallRows:
+    """Rows of the monotone-wall inequality for every usable wall face of dimension ``d`` in G.
+
+    A wall whose label is the closest axis of its normal in G or within 60 degrees of it (fidelity >=
+    ``min_agree``), and with 1 - (n . e_d)^2 >= ``eta``, gets the §4.3 item 2 row along the projection of
+    e_d; any other wall (a step band, which is horizontal in G; a relabelled island; an
+    opposite-label band) gets the label-implied row of :func:`label_directions` (§4.3 item 3), so a
+    labelling edit never removes the constraint that makes an axis infeasible. Walls of (near) zero area
+    in G, or whose normal is nearly opposite to their label (fidelity <= ``min_fidelity``), get no row.
+    ``edited`` (nF,) bool marks the faces relabelled by the repair: closest-axis walls sharing a vertex
+    with one of them only must not descend (G does not show the chart corners of a new band's ends).
+    """
     N, A = face_normals(G, F)
     wall = labels.axis(L) != d
     pi = 1.0 - N[:, d] ** 2
     tiny = A <= area_rel * max(float(A.mean()), 1e-300)
-    against = labels.fidelity(N, L) <= 0
-    degenerate = wall & (tiny | against)
-    transition = wall & ~degenerate & (pi < eta)
-    use = np.flatnonzero(wall & ~degenerate & ~transition).astype(np.int32)
-    coef = scaled_gradients(G, F[use])[:, :, d]
-    rhs = 2.0 * A[use] * beta * pi[use]
-    return WallRows(use, coef, rhs, int(degenerate.sum()), int(transition.sum()))
+    fid = labels.fidelity(N, L)
+    closest = (labels.closest(N) == L) | (fid >= min_agree)
+    agree = wall & ~tiny & closest & (pi >= eta)  # pi >= 1/4 for these walls: eta <= 0.25 is a no-op
+    rule = wall & ~tiny & ~agree & (fid > min_fidelity)
+    use_a = np.flatnonzero(agree)
+    use_r = np.flatnonzero(rule)
+    use = np.concatenate([use_a, use_r]).astype(np.int32)
+    grad = scaled_gradients(G, F[use])
+    u = np.zeros((len(use), 3))
+    u[:len(use_a), d] = 1.0
+    u[len(use_a):] = label_directions(N[use_r], L[use_r], d)
+    coef = np.einsum("rkc,rc->rk", grad, u)
+    rhs = 2.0 * A[use] * beta * np.concatenate([pi[use_a], np.ones(len(use_r))])
+    if edited is not None:  # a step band's end edge lies along the upward direction of the wall it ends on
+        near = np.zeros(len(G), dtype=bool)
+        near[F[edited].ravel()] = True
+        rhs[:len(use_a)][near[F[use_a]].any(axis=1)] = 0.0
+    return WallRows(use, coef, rhs, int((wall & ~agree & ~rule).sum()), len(use_r))
+
+
+def label_directions(N, L, d):
+    """(n, 3) unit "upward" direction of dimension ``d`` inside faces whose normal N disagrees with their
+    wall label L: ``Q e_d``, Q the smallest rotation taking a_L onto N (so Q^T maps the face onto a
+    face of normal a_L, in which e_d is upward).
+
+    For a face that is horizontal in G (n = sigma e_d) this is ``-sigma a_L``: a top face ascending towards
+    +s becomes a wall facing -s (§4.5.3), the transition-triangle direction of §4.3 item 3; for a face
+    tilted in the plane of a_L and e_d it is the direction of ``P e_d`` (the item 2 row).
+    """
+    a = labels.DIRECTIONS[L]
+    c = np.einsum("ij,ij->i", a, N)
+    k = np.cross(a, N)
+    e = np.zeros(3)
+    e[d] = 1.0
+    # Rodrigues: Q v = c v + k x v + k (k . v) / (1 + c)
+    return c[:, None] * e + np.cross(k, e) + k * (k[:, d] / (1.0 + c))[:, None]
 
 
 def horizontal_classes(F, L, d, nV, faces=None):
@@ -270,6 +313,8 @@ def region_slack_lp(surf, G, L, d, region, *, free=None, tie_break=None, tau: fl
     remap = np.full(surf.nV, -1, dtype=np.int32)
     remap[vert] = np.arange(len(vert), dtype=np.int32)
     part = _SubSurface(surf.V[vert], remap[F[sub]])
+    if options.get("edited") is not None:
+        options = dict(options, edited=options["edited"][sub])
     lp = slack_lp(part, G[vert], L[sub], d, free=None if free is None else free[sub],
                   tie_break=None if tie_break is None else tie_break[sub], tau=tau, **options)
     h = np.zeros(surf.nV)

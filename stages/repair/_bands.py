@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from ..mesh import adjacency, labels
+from ..mesh import adjacency, labels, union_find
 from ..mesh.labeling_graph import charts
 from ..mesh.simplices import face_normals
 from ._axis_lp import scaled_gradients
@@ -122,11 +122,12 @@ def propose_steps(surf, G, L, lp, *, max_rings: int = 3, max_chart_fraction: flo
     return steps
 
 
-def place_steps(L, steps, invalidity):
+def place_steps(L, steps, invalidity, F=None):
     """Relabel the bands of ``steps``; the higher step wins where two overlap (Sokolov-Ray Fig. 14).
 
     Every step takes its widest candidate band that does not increase ``invalidity(L)`` (the number of
-    local validity violations), else its seed band (the cleanup and opposite-label passes follow).
+    local validity violations), else its seed band (the cleanup and opposite-label passes follow). With
+    ``F``, band faces tied to one horizontal chart are given back to it (:func:`release_tied`).
 
     Returns
     -------
@@ -140,10 +141,49 @@ def place_steps(L, steps, invalidity):
         for faces in steps[i].candidates:
             trial = L.copy()
             trial[faces] = steps[i].label
+            if F is not None:
+                trial = release_tied(F, trial, L, faces, steps[i].axis)
             if invalidity(trial) <= base or faces is steps[i].candidates[-1]:
-                L, placed[i] = trial, faces
+                L, placed[i] = trial, faces[trial[faces] == steps[i].label].astype(np.int32)
                 break
     return L, placed
+
+
+def tied_faces(F, L, d):
+    """Wall faces of dimension ``d`` whose three vertices lie on one horizontal chart class of ``d``.
+
+    Such a face (an ear of a band's boundary, or a face left between two pieces of one chart by a
+    relabelling) has no height difference to carry: no polycube of the labels realises it (it
+    collapses), and its wall row of the dimension-d LP cannot be satisfied.
+
+    Returns
+    -------
+    tied : (nF,) bool
+    label : (nF,) int8, the label of the horizontal chart each tied face lies on (-1 elsewhere)
+    """
+    hor = labels.axis(L) == d
+    tri = F[hor]
+    nV = int(F.max()) + 1
+    k, cls = union_find.classes(nV, np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]]]))
+    on = np.zeros(nV, dtype=bool)
+    on[tri.ravel()] = True
+    class_label = np.full(k, -1, dtype=np.int8)
+    class_label[cls[tri[:, 0]]] = L[hor]
+    c = cls[F]
+    tied = ~hor & on[F].all(axis=1) & (c[:, 0] == c[:, 1]) & (c[:, 1] == c[:, 2])
+    return tied, np.where(tied, class_label[c[:, 0]], -1).astype(np.int8)
+
+
+def release_tied(F, L, L_before, faces, d, *, max_passes: int = 4):
+    """Give the band ``faces`` that are :func:`tied_faces` of ``d`` back to their labels ``L_before``."""
+    L = L.copy()
+    faces = np.asarray(faces)
+    for _ in range(max_passes):
+        tied = tied_faces(F, L, d)[0][faces]
+        if not tied.any():
+            break
+        L[faces[tied]] = L_before[faces[tied]]
+    return L
 
 
 def _slab(seed, inside, Gc, surf, d, s_axis, rings):

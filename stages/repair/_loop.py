@@ -1,12 +1,15 @@
 """Outer loop of the label repair (algorithm.md §4.7; Sokolov-Ray Algorithm 1) on a surface (V, F, L).
 
-round: local cleanup -> opposite-label bands -> per-axis feasibility LP (merged chart unknowns, the fast
-path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack LP (on the
-conflicting region of the ascending loops first, §4.9), one step per horizontal chart, fast-polycube
-update of the reference geometry G -> repeat. Stops when every axis is feasible, after ``max_rounds``
-rounds, or when a (charts, boundaries, corners, invalidity) signature repeats (validity-first's guard
-against cycling). Once every axis is feasible, strictly invalid corners are split by one-ring relabels
-that do not collapse walls of the fast polycube (:mod:`._corners`).
+round: local cleanup (step bands are kept) -> opposite-label bands -> per-axis feasibility LP (merged chart
+unknowns, the fast path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack
+LP (on the conflicting region of the ascending loops first, §4.9), one step per horizontal chart -> repeat.
+Every LP runs in the deformed input Y, with the label-implied rows of :func:`._axis_lp.wall_rows` on the
+edited faces; the fast polycube is *not* the reference geometry (§4.2 says it should be, but its own
+coordinates solve every LP on it: the feasibility decision would be void). Stops when every axis is
+feasible, after ``max_rounds`` rounds, when a (charts, boundaries, corners, invalidity) signature repeats
+(validity-first's guard against cycling), or when a round's steps do not lower the LP slack by
+``min_progress``. Once every axis is feasible, strictly invalid corners are split by one-ring relabels
+that keep every axis feasible and do not collapse walls of the fast polycube (:mod:`._corners`).
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ class Options:
     cleanup: bool = True
     split_corners: bool = True   # final one-ring fan relabels at strictly invalid corners (§4.5.6), counted as cleanup
     lp_region_rings: int = 3     # slack LP on the loop region widened by this many vertex rings; < 0: whole surface
+    min_progress: float = 0.5    # stop when a round does not remove this fraction of the previous round's LP slack
 
 
 @dataclass
@@ -46,7 +50,7 @@ class Outcome:
     """What the loop did (mutable while it runs)."""
 
     L: np.ndarray
-    G: np.ndarray
+    L_input: np.ndarray | None = None                # labels the loop started from (edits = L != L_input)
     steps: list = field(default_factory=list)      # (Step, faces, round)
     infeasible_before: list = field(default_factory=list)
     infeasible_after: list = field(default_factory=list)
@@ -63,12 +67,17 @@ def infeasible_axes(G, F, L, opt: Options, out: Outcome):
     """Axes whose feasibility LP (merged horizontal-chart unknowns) is infeasible in G."""
     bad = []
     for d in range(3):
-        sol = _axis_lp.feasibility(G, F, L, d, eta=opt.eta, beta=opt.beta)
+        sol = _axis_lp.feasibility(G, F, L, d, eta=opt.eta, beta=opt.beta, edited=_edited(L, out))
         out.lp_s += sol.seconds
         out.lp_retries += sol.retries
         if sol.status == 2:
             bad.append(d)
     return bad
+
+
+def _edited(L, out: Outcome):
+    """(nF,) bool faces relabelled since the loop started, or None."""
+    return None if out.L_input is None else L != out.L_input
 
 
 def run(surf: Surface, Y, L, opt: Options) -> Outcome:
@@ -79,29 +88,33 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
     def invalidity(Lx):
         return invalidity_count(Y, F, Lx, TT)[0]
 
-    out = Outcome(L=L.copy(), G=Y)
+    out = Outcome(L=L.copy(), L_input=L.copy())
     out.infeasible_before = infeasible_axes(Y, F, L, opt, out)
     seen = set()
     order_shift = 0
+    last_slack = np.inf
     for rnd in range(opt.max_rounds):
         if opt.cleanup:
             Lc, _ = cleanup(Y, F, out.L, TT=TT)
+            if out.steps:  # a narrow step band looks like an island to the cleanup: the steps stay
+                on = np.concatenate([f for _, f, _ in out.steps])
+                Lc[on] = out.L[on]
+            if (Lc != out.L).any() and _breaks_an_axis(Y, F, Lc, out.L, rnd, opt, out):
+                Lc = out.L  # e.g. an unspiked boundary that turns back along a wall's upward direction
             out.cleanup_changed += int((Lc != out.L).sum())
-            if (Lc != out.L).any():
-                out.G = quick_polycube(Y, F, Lc).P if out.steps else out.G
             out.L = Lc
         Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
         if n_bands:
             out.opposite_bands += n_bands
             out.L = Lo
-            out.G = quick_polycube(Y, F, out.L).P
-        untouched = rnd == 0 and out.G is Y and np.array_equal(out.L, L)
-        bad = list(out.infeasible_before) if untouched else infeasible_axes(out.G, F, out.L, opt, out)
+        out.L = _untie(F, out.L, invalidity, out)
+        untouched = rnd == 0 and np.array_equal(out.L, L)
+        bad = list(out.infeasible_before) if untouched else infeasible_axes(Y, F, out.L, opt, out)
         out.rounds = rnd + 1
         if not bad:
             out.infeasible_after = []
             if opt.split_corners:
-                _split_corners(Y, F, TT, out)
+                _split_corners(Y, F, TT, opt, out)
             return out
         g = labeling_graph(Y, F, out.L, TT=TT)
         sig = (g.n_charts, g.n_boundaries, g.n_corners, invalidity(out.L), tuple(bad))
@@ -110,42 +123,46 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             break
         seen.add(sig)
         bad = bad[order_shift % len(bad):] + bad[:order_shift % len(bad)]
-        inserted = 0
+        inserted, slack = 0, 0.0
         for d in bad:
-            inserted += _step_axis(surf, Y, d, opt, tau, out, rnd, invalidity)
+            n, s = _step_axis(surf, Y, d, opt, tau, out, rnd, invalidity)
+            inserted, slack = inserted + n, slack + s
         if inserted == 0:
             order_shift += 1  # deadlock: another axis first next round (Sokolov-Ray §10.3)
-    out.infeasible_after = infeasible_axes(out.G, F, out.L, opt, out)
+        elif slack >= last_slack * (1.0 - opt.min_progress):
+            out.stopped_by_guard = True  # the steps of the last round did not lower the jumps needed
+            break
+        last_slack = slack if inserted else last_slack
+    out.infeasible_after = infeasible_axes(Y, F, out.L, opt, out)
     return out
 
 
 def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:
-    """Slack LP of axis d in the current G, then one step per horizontal chart; returns #steps."""
+    """Slack LP of axis d (in Y), then one step per horizontal chart; returns (#steps, LP slack)."""
     F = surf.F
     g = labeling_graph(Y, F, out.L, TT=surf.TT)
     eps = _bands.placement_tie_break(surf, g.facet2chart, g.corners, eps=opt.tie_break)
-    lp = _slack_lp(surf, d, opt, eps, tau, out)
+    lp = _slack_lp(surf, Y, d, opt, eps, tau, out)
     if lp.feasible:
         out.lp_disagreements += 1  # the feasibility LP said infeasible: tolerance trouble
-        return 0
-    steps = _bands.propose_steps(surf, out.G, out.L, lp, max_rings=opt.max_rings,
+        return 0, 0.0
+    steps = _bands.propose_steps(surf, Y, out.L, lp, max_rings=opt.max_rings,
                                  max_chart_fraction=opt.max_chart_fraction)
     if not steps:
-        return 0
-    out.L, placed = _bands.place_steps(out.L, steps, invalidity)
+        return 0, lp.slack
+    out.L, placed = _bands.place_steps(out.L, steps, invalidity, F=F)
     out.steps.extend((s, f, rnd) for s, f in zip(steps, placed))
-    out.G = quick_polycube(Y, F, out.L).P
-    return len(steps)
+    return len(steps), lp.slack
 
 
-def _slack_lp(surf, d, opt, eps, tau, out: Outcome):
+def _slack_lp(surf, Y, d, opt, eps, tau, out: Outcome):
     """Slack LP of axis d on the conflicting region (§4.9), or on the whole surface when the region is
     not found, is everything, or its (relaxed) LP shows no conflict."""
-    kw = dict(W=opt.W, tie_break=eps, tau=tau, eta=opt.eta, beta=opt.beta)
-    part = conflict_region(surf, out.G, out.L, d, rings=opt.lp_region_rings) if opt.lp_region_rings >= 0 else None
+    kw = dict(W=opt.W, tie_break=eps, tau=tau, eta=opt.eta, beta=opt.beta, edited=_edited(out.L, out))
+    part = conflict_region(surf, Y, out.L, d, rings=opt.lp_region_rings) if opt.lp_region_rings >= 0 else None
     if part is not None and not part[0].all():
         try:
-            lp = _axis_lp.region_slack_lp(surf, out.G, out.L, d, part[0], free=part[1], **kw)
+            lp = _axis_lp.region_slack_lp(surf, Y, out.L, d, part[0], free=part[1], **kw)
         except StageFailedError:  # HiGHS trouble on the sub-surface: the whole surface decides
             lp = None
         if lp is not None:
@@ -153,23 +170,52 @@ def _slack_lp(surf, d, opt, eps, tau, out: Outcome):
             out.lp_retries += lp.solve.retries
             if not lp.feasible:
                 return lp
-    lp = _axis_lp.slack_lp(surf, out.G, out.L, d, **kw)
+    lp = _axis_lp.slack_lp(surf, Y, out.L, d, **kw)
     out.lp_s += lp.solve.seconds
     out.lp_retries += lp.solve.retries
     return lp
 
 
-def _split_corners(Y, F, TT, out: Outcome):
-    """Final pass: split strictly invalid corners. An edit is kept only if the fast polycube of the labels
-    gets at most two more flipped or degenerate faces per relabelled face (a split that ties a wall to a
-    horizontal chart collapses the wall: a jump of the order of the wall's face count)."""
+def _breaks_an_axis(Y, F, L_new, L_old, rnd, opt: Options, out: Outcome) -> bool:
+    """True when some axis feasible for ``L_old`` is infeasible for ``L_new`` (a cleanup is not kept then)."""
+    new = set(infeasible_axes(Y, F, L_new, opt, out))
+    if not new:
+        return False
+    old = out.infeasible_before if rnd == 0 else infeasible_axes(Y, F, L_old, opt, out)
+    return not new <= set(old)
+
+
+def _untie(F, L, invalidity, out: Outcome, max_passes: int = 3):
+    """Relabel the faces tied to one horizontal chart (:func:`._bands.tied_faces`) with that chart's label,
+    when that does not raise the local invalidity (counted as cleanup)."""
+    for _ in range(max_passes):
+        changed = False
+        for d in range(3):
+            tied, lab = _bands.tied_faces(F, L, d)
+            if not tied.any():
+                continue
+            trial = L.copy()
+            trial[tied] = lab[tied]
+            if invalidity(trial) <= invalidity(L):
+                out.cleanup_changed += int(tied.sum())
+                L, changed = trial, True
+        if not changed:
+            break
+    return L
+
+
+def _split_corners(Y, F, TT, opt: Options, out: Outcome):
+    """Final pass: split strictly invalid corners. An edit is kept only if every axis stays feasible and
+    the fast polycube of the labels gets at most two more flipped or degenerate faces per relabelled face
+    (a split that ties a wall to a horizontal chart collapses the wall: a jump of the order of the wall's
+    face count)."""
     state = {"L": out.L, "flipped": None}
 
     def accept(Lx, d):
         if state["flipped"] is None:  # only when some corner is invalid
             state["flipped"] = quick_polycube(Y, F, out.L).n_flipped
         n = quick_polycube(Y, F, Lx).n_flipped
-        if n > state["flipped"] + 2 * int((Lx != state["L"]).sum()):
+        if n > state["flipped"] + 2 * int((Lx != state["L"]).sum()) or infeasible_axes(Y, F, Lx, opt, out):
             return False
         state.update(L=Lx, flipped=n)
         return True

@@ -63,6 +63,35 @@ def axis_coordinate(V, F, L, d):
     return x[cls]
 
 
+def flipped_per_axis(V, F, L, P, *, area_rel: float = 1e-8):
+    """(3, nF) bool: the faces that coordinate d of the polycube P folds or collapses.
+
+    Every face of V is first turned onto a face of normal a_L (the smallest rotation, as the LP's
+    label-implied rows, :func:`._axis_lp.label_directions`); for a wall of dimension d (label axis != d)
+    its d coordinate is then replaced by P[:, d]. The face is flipped in d when that hybrid face has
+    n . a_L <= 0 or (near) zero area: P[:, d] does not rise along the face's upward direction, i.e. it
+    violates the face's wall row of the dimension-d LP. Faces of label axis d are never flipped in d.
+    A face flipped in P is flipped in at least one d unless it is already degenerate in V.
+    """
+    N, _ = face_normals(V, F)
+    a = labels.DIRECTIONS[L]
+    c = np.einsum("ij,ij->i", N, a)
+    k = np.cross(N, a)
+    K = np.zeros((len(F), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K = K - K.transpose(0, 2, 1)
+    R = np.eye(3) + K + K @ K / np.maximum(1.0 + c, 1e-12)[:, None, None]
+    T = np.einsum("fij,fkj->fki", R, V[F])   # (nF, 3 corners, 3) rotated faces, normal a_L
+    edge = np.linalg.norm(V[np.roll(F, -1, axis=1)] - V[F], axis=2).mean()
+    out = np.zeros((3, len(F)), dtype=bool)
+    for d in range(3):
+        H = T.copy()
+        H[:, :, d] = P[F][:, :, d]
+        n2 = np.cross(H[:, 1] - H[:, 0], H[:, 2] - H[:, 0])  # 2A n
+        out[d] = (labels.axis(L) != d) & (np.einsum("ij,ij->i", n2, a) <= 2.0 * area_rel * edge**2)
+    return out
+
+
 def quick_polycube(V, F, L, *, area_rel: float = 1e-8) -> QuickPolycube:
     """Fast polycube of labels ``L`` on the surface (V, F).
 

@@ -119,3 +119,23 @@ def test_feasible_axes_have_no_conflict_region():
     V, F = shapes.box()
     s, L, _ = setup(V, F)
     assert all(conflict_region(s, V, L, d, rings=3) is None for d in range(3))
+
+
+def test_label_directions_follow_the_step_rule():  # §4.3 item 3, §4.5.3
+    # a top face (+Z normal) labelled -X (a riser facing -x) ascends towards +x; a bottom face labelled
+    # -Y ascends towards -y; a face tilted in the (a_L, e_d) plane gets the direction of P e_d
+    N = np.array([[0, 0, 1.0], [0, 0, -1.0], [0.6, 0, 0.8]])
+    u = _axis_lp.label_directions(N, np.array([1, 3, 0]), 2)
+    assert np.allclose(u, [[1, 0, 0], [0, -1, 0], [-0.8, 0, 0.6]])
+    assert np.allclose(np.einsum("ij,ij->i", u, N), 0.0)  # tangent
+
+
+def test_a_horizontal_face_labelled_as_a_wall_gets_a_strict_row():
+    # in the input geometry a step band is flat; its label still makes it rise (it used to get no row)
+    V, F = shapes.box()
+    L = labels.closest(face_normals(V, F)[0])
+    top = np.flatnonzero(L == 4)[:5]
+    L[top] = 1
+    rows = _axis_lp.wall_rows(V, F, L, 2)
+    assert rows.n_transition == 5 and set(top.tolist()) <= set(rows.faces.tolist())
+    assert (rows.rhs[np.isin(rows.faces, top)] > 0).all()

@@ -56,3 +56,15 @@ def test_feasible_lp_proposes_nothing():
     s = _surface.surface(V, F)
     lp = _axis_lp.slack_lp(s, V, L, 2, tau=1e-9)
     assert _bands.propose_steps(s, V, L, lp) == []
+
+
+def test_tied_faces_are_found_and_given_back():
+    # one -Y wall triangle whose three vertices lie on one +Z chart (test_axis_lp's tied wall)
+    V = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0, 1], [0, 1, 0], [1, 1, 0],
+                  [5, 5, 0], [6, 5, 0], [5, 6, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 3, 4], [0, 4, 1], [5, 7, 6]], np.int32)
+    L = np.array([3, 4, 4, 4, 4, 5], np.int8)
+    tied, lab = _bands.tied_faces(F, L, 2)
+    assert tied.tolist() == [True, False, False, False, False, False] and lab[0] == 4
+    L2 = _bands.release_tied(F, L, np.full(6, 4, np.int8), np.array([0]), 2)
+    assert L2[0] == 4 and (L2[1:] == L[1:]).all()

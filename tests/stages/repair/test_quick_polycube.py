@@ -34,3 +34,18 @@ def test_missing_step_collapses_the_wall():
     assert wall.any()
     assert q.flipped[wall].mean() > 0.5  # rows inside the wall keep some height: folded, not all flat
     assert q.n_flipped < 0.02 * len(F)  # and nothing else
+
+
+def test_flips_are_attributed_to_the_collapsing_axis():
+    from stages.repair._quick_polycube import flipped_per_axis
+
+    V, F = shapes.square_ring()
+    L = closest(V, F)
+    q = quick_polycube(V, F, L)
+    per_axis = flipped_per_axis(V, F, L, q.P)
+    assert per_axis.shape == (3, len(F))
+    assert per_axis[2].sum() >= 0.9 * q.n_flipped and per_axis[:2].sum() == 0  # the Z step is missing
+    assert not (per_axis[2] & (labels.axis(L) == 2)).any()
+    box_V, box_F = shapes.box()
+    box_L = closest(box_V, box_F)
+    assert not flipped_per_axis(box_V, box_F, box_L, quick_polycube(box_V, box_F, box_L).P).any()

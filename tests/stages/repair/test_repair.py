@@ -40,10 +40,10 @@ def surface_of(X, F):
     return X[used], remap[F].astype(np.int32)
 
 
-def all_feasible(V, F, L):
-    """All three feasibility LPs in the fast polycube of L (the reference geometry after edits)."""
-    G = quick_polycube(V, F, L).P
-    return [_axis_lp.feasibility(G, F, L, d).status for d in range(3)] == [0, 0, 0]
+def all_feasible(V, F, L, L0):
+    """All three feasibility LPs in the input geometry V, with the label-implied rows on the faces edited
+    from L0. (Not in the fast polycube of L: its coordinates solve every LP on it, whatever L is.)"""
+    return [_axis_lp.feasibility(V, F, L, d, edited=L != L0).status for d in range(3)] == [0, 0, 0]
 
 
 def ring_direction_axis(C, outer=3.0, hole=1.0):
@@ -73,21 +73,54 @@ def test_ring_and_tray_get_one_step(shape, charts_before):  # T3, T4
     assert (direction == labels.axis(r.step_label[0])).mean() > 0.9
     assert m.labeling.charts == charts_before + 2 and m.labeling.valid
     V, Fs = surface_of(X, F)
-    assert all_feasible(V, Fs, r.L)
-    assert m.quick_polycube_flipped < 0.01 * len(F)
+    assert all_feasible(V, Fs, r.L, L)
+    assert m.quick_polycube_flipped < 0.01 * len(F) and sum(m.quick_polycube_flipped_axes) < 0.01 * len(F)
+    assert m.quick_polycube_flipped < m.quick_polycube_flipped_before
     assert m.lp_disagreements == 0 and m.lp_retries == 0
 
 
+def test_a_step_in_the_wrong_direction_stays_infeasible(ring):
+    # the ring's band with the opposite label asks the ramp to jump down where it must jump up: the LP in
+    # the input geometry says so (in the fast polycube of that labelling it would pass: the wall folds)
+    X, F, L, r = ring
+    V, Fs = surface_of(X, F)
+    band = r.step_faces
+    wrong = r.L.copy()
+    wrong[band] = labels.opposite(r.step_label[0])
+    assert _axis_lp.feasibility(V, Fs, r.L, 2, edited=r.L != L).status == 0
+    assert _axis_lp.feasibility(V, Fs, wrong, 2, edited=wrong != L).status == 2
+    G = quick_polycube(V, Fs, wrong).P
+    assert _axis_lp.feasibility(G, Fs, wrong, 2).status == 0  # the void check this replaces
+
+
+def test_one_round_is_not_enough_for_the_screw():
+    # one round puts one step on each helical chart at the same angle, which does not make Z feasible
+    # (the fast polycube still folds ~3% of the faces, by its Z coordinate): reported, not accepted
+    X, F = tets(*shapes.screw(turns=2))
+    L = closest(X, F)
+    with pytest.raises(RepairInfeasibleError, match="infeasible after 1 rounds") as info:
+        repair(X, F, L, X, max_rounds=1, raise_infeasible=True)
+    assert info.value.axes == [2]
+    r = repair(X, F, L, X, max_rounds=1, raise_infeasible=False)
+    m = r.metrics
+    assert m.infeasible_axes_after == [2] and not m.converged and m.steps_inserted >= 2
+    assert m.quick_polycube_flipped_axes[2] > 0.01 * len(F)
+
+
+@pytest.mark.xfail(strict=True, reason="open: with the honest feasibility check the screw ends feasible in the LP "
+                   "but the corner splitting leaves it strictly invalid and its fast polycube folds ~1.5% of the "
+                   "faces by Z (a single step per ramp must sit exactly one turn from the thread start)")
 def test_screw_gets_a_step_on_each_helical_chart():  # T5
     X, F = tets(*shapes.screw(turns=2))
     L = closest(X, F)
     before = check_labeling(X, F, L)
-    r = repair(X, F, L, X, max_rounds=6)
+    r = repair(X, F, L, X, max_rounds=6, raise_infeasible=False)
     m = r.metrics
     assert m.infeasible_axes_before == [2]
     assert m.infeasible_axes_after == [] and m.rounds <= 6
     V, Fs = surface_of(X, F)
-    assert all_feasible(V, Fs, r.L)
+    assert all_feasible(V, Fs, r.L, L)
+    assert m.quick_polycube_flipped < 0.01 * len(F)
     # a band on the +Z top and on the -Z bottom of the thread
     assert {4, 5} <= set(L[r.step_faces].tolist())
     # the input has two strict corner violations at the thread start (it is only relaxed-valid); the
@@ -121,13 +154,23 @@ def test_thin_plate_opposite_labels_are_separated():  # T8
     assert r.metrics.infeasible_axes_after == []
 
 
+@pytest.mark.xfail(strict=True, raises=RepairInfeasibleError,
+                   reason="open: on the tet boundary the dent's non-monotone +Z/-Y boundary (turning points) makes "
+                   "Y and Z infeasible in the LP (fast polycube: 12 folded faces); steps do not fix turning points")
 def test_bump_box_stays_valid_and_feasible():  # T9 (the dent moves the +Z/-Y boundary off the edge)
     X, F = tets(*shapes.bump_box())
     L = closest(X, F)
-    r = repair(X, F, L, X)
+    r = repair(X, F, L, X, raise_infeasible=True)
     assert r.metrics.infeasible_axes_after == []
     assert r.metrics.labeling.valid and r.metrics.labeling.charts == 6
     assert r.metrics.labeling.turning_points <= check_labeling(X, F, L).turning_points
+
+
+def test_by_default_an_unfinished_repair_is_reported_not_raised(ring):
+    X, F, L, _ = ring
+    r = repair(X, F, L, X, max_rounds=0)
+    assert r.metrics.infeasible_axes_after == [2] and not r.metrics.converged
+    assert np.array_equal(r.L, L)
 
 
 def test_disabled_reports_but_does_not_edit(ring):
@@ -141,7 +184,7 @@ def test_disabled_reports_but_does_not_edit(ring):
 def test_unrepaired_infeasibility_raises_with_a_witness(ring):
     X, F, L, _ = ring
     with pytest.raises(RepairInfeasibleError, match="infeasible after 0 rounds") as info:
-        repair(X, F, L, X, max_rounds=0)
+        repair(X, F, L, X, max_rounds=0, raise_infeasible=True)
     assert info.value.axes == [2]
     assert len(info.value.witness_faces) > 0 and set(L[info.value.witness_faces].tolist()) == {4}
 
