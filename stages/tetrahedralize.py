@@ -20,7 +20,7 @@ from .mesh import adjacency, checks
 from .mesh.errors import StageFailedError
 from .mesh.simplices import mean_edge_length, scaled_jacobian_tets, tet_volumes
 
-VERSION = 2
+VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -77,10 +77,12 @@ def tetrahedralize(
         Lower bound of the relative target, as a fraction of the bbox diagonal, so that finely
         tessellated inputs do not give huge tet meshes (0 disables; ignored with ``edge_length_abs``).
     max_input_faces : int
-        Surfaces with more triangles are simplified (quadric decimation) before meshing, because
-        fTetWild's envelope tests make it minutes slower on dense inputs (18.5k faces: > 15 min,
-        4k: 35 s). Later stages project onto the original surface, so the hex mesh keeps its
-        fidelity; ``hausdorff_rel`` reports the tet boundary's distance. 0 = never simplify.
+        With pytetwild, surfaces with more triangles are simplified (quadric decimation) before
+        meshing, because fTetWild's envelope tests make it minutes slower on dense inputs (18.5k
+        faces: > 15 min, 4k: 35 s); fTetWild remeshes the boundary anyway, so the decimation's long
+        triangles do not reach the tets. Later stages project onto the original surface, so the hex
+        mesh keeps its fidelity; ``hausdorff_rel`` reports the tet boundary's distance. TetGen keeps
+        the input triangles, so it is never given a simplified surface. 0 = never simplify.
     epsilon : float
         pytetwild envelope, relative to the bbox diagonal.
     threads : int
@@ -104,7 +106,8 @@ def tetrahedralize(
         Fm = F
     else:
         diag = float(np.linalg.norm(V.max(0) - V.min(0)))
-        Vm, Fm = _simplify(V, F, max_input_faces) if 0 < max_input_faces < len(F) else (V, F)
+        simplify = backend == "pytetwild" and 0 < max_input_faces < len(F)
+        Vm, Fm = _simplify(V, F, max_input_faces) if simplify else (V, F)
         if edge_length_abs > 0:
             target = edge_length_abs
         else:
