@@ -21,7 +21,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 1
+VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -39,8 +39,13 @@ class PolycubeMetrics:
     min_det_ratio: float               # min over tets of det grad Xp = vol(Xp) / vol(X)
     untangled: bool                    # the untangler ran
     untangle_rounds: int               # eps rounds of the untangler (0 when it did not run)
-    n_split_edges: int                 # tied edges split before solving
+    n_split_edges: int                 # edges split before solving (tied edges and forced-flat tets)
     n_tied_edges_left: int             # tied edges still present after splitting (should be 0)
+    n_flat_split_edges: int            # edges split because a tet was forced flat by the plane classes
+    n_centroids: int                   # forced-flat tets refined by inserting their centroid
+    n_flat_tets_left: int              # forced-flat tets still present after refinement (should be 0)
+    n_frozen_tets_split: int           # tets/faces with every coordinate fixed while untangling and (nearly)
+                                       # degenerate at the straightened start, refined before solving
 
 
 @dataclass(frozen=True)
@@ -55,9 +60,10 @@ class PolycubeResult:
     metrics: PolycubeMetrics
 
 
-def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, untangle: bool = True,
+def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, split_flat: bool = True,
+             untangle: bool = True,
              max_untangle_rounds: int = 30, untangle_iterations: int = 300,
-             untangle_theta: float = 0.25) -> PolycubeResult:
+             untangle_theta: float = 0.25, untangle_rings: int = 3) -> PolycubeResult:
     """Deform the tet mesh so that every chart is planar and orthogonal to its label axis.
 
     Parameters
@@ -67,9 +73,13 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, un
     Y : (nX, 3) float64 deformed positions (rotation-driven deformation), the start of ARAP.
     iterations : int, ARAP local/global iterations.
     split_tied : bool, split tied edges first (§2.0); without it flattened tets are left to the untangler.
+    split_flat : bool, refine forced-flat tets (volume identically zero under the plane classes, e.g.
+        two vertices on one polycube edge line and two on a parallel one) by edge splits or centroids.
     untangle : bool, run the elliptic untangler when the ARAP result has fold-overs.
     max_untangle_rounds, untangle_iterations : int, eps rounds and L-BFGS iterations per round.
     untangle_theta : float, volume-term weight of the elliptic energy.
+    untangle_rings : int, tet rings around the fold-overs that move first (then, if inversions
+        remain, the whole mesh).
 
     Returns
     -------
@@ -93,7 +103,9 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, un
     are placed monotonically along their boundary axis (rest arc length between the end corners),
     plane values and those coordinates are frozen, and the elliptic energy is minimised over the
     other variables, plus one ghost tet per boundary face that inverts when the face flips in its
-    plane. Planarity is therefore exact after untangling too.
+    plane. Planarity is therefore exact after untangling too. Only a neighbourhood of the fold-overs
+    (``untangle_rings`` tet rings) is untangled first; the whole mesh only when that is not enough.
+    Forced-flat tets and tied edges are refined first (:func:`stages.mesh.refine.refine_for_polycube`).
 
     References
     ----------
@@ -109,8 +121,8 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, un
         raise InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
     checks.require_positive_tets(X, T, name="X")
     _require_one_sign_classes(len(X), F, L)
-    return _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_untangle_rounds,
-                     untangle_iterations, untangle_theta)
+    return _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
+                     untangle_iterations, untangle_theta, untangle_rings)
 
 
 def _require_one_sign_classes(nX, F, L):
@@ -172,13 +184,26 @@ def _class_start(idx, Y, F, L):
     return z
 
 
-def _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_rounds, lbfgs_iterations, theta):
+def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_rounds, lbfgs_iterations,
+              theta, untangle_rings):
     ell = mean_edge_length(X, F)
-    n_split = 0
-    if split_tied:
-        res = refine.split_tied_edges(X, T, F, L, attributes=(Y,))
-        X, T, F, L, (Y,), n_split = res.X, res.T, res.F, res.L, res.attributes, res.n_split
-    n_tied_left = len(refine.tied_edges(len(X), T, F, L)[0])
+    n_split, n_frozen, n_flat, n_cent = 0, 0, 0, 0
+    for _ in range(4):
+        ref = refine.refine_for_polycube(X, T, F, L, attributes=(Y,), split_tied=split_tied,
+                                         split_flat=split_flat)
+        res = ref.mesh
+        X, T, F, L, (Y,) = res.X, res.T, res.F, res.L, res.attributes
+        n_split += res.n_split - ref.n_centroids
+        n_flat += ref.n_flat_split
+        n_cent += ref.n_centroids
+        if not (untangle and split_flat):
+            break
+        frozen, frozen_faces = _frozen_tets(X, T, F, L, Y)
+        if not (frozen.any() or frozen_faces.any()):
+            break
+        n_frozen += int(frozen.sum() + frozen_faces.sum())
+        X, T, F, L, Y, k = _split_frozen(X, T, F, L, Y, frozen, frozen_faces)
+        n_split += k
     nX = len(X)
     idx, n_planes = _variables(nX, F, L)
     z = _class_start(idx, Y, F, L)
@@ -210,14 +235,15 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_rounds, lbfgs
             is_plane[offsets[d]:offsets[d] + n_planes[d]] = True
         z, on_chain = _straighten_boundaries(X, F, L, idx, z, is_plane)
         z, rounds = _untangle(X, T, F, L, G, vol, Bs, z, is_plane | on_chain, ell, theta, max_rounds,
-                              lbfgs_iterations)
+                              lbfgs_iterations, untangle_rings)
         ran = True
         P = z[idx]
         det, flipped = _foldovers(P, T, G, F, L)
     nC, face2chart, _ = charts(F, L)
     n_inv, n_flip = int((det <= 0).sum()), int(flipped.sum())
     if n_inv or n_flip:
-        raise _untangle_error(P, T, F, L, face2chart, det, flipped, ran)
+        flat = refine.flat_tets(nX, T, F, L)
+        raise _untangle_error(P, T, F, L, face2chart, det, flipped, ran, flat)
     if strict.ON:
         checks.require_positive_tets(P, T, name="Xp")
 
@@ -244,7 +270,11 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_rounds, lbfgs
         untangled=ran,
         untangle_rounds=int(rounds),
         n_split_edges=int(n_split),
-        n_tied_edges_left=int(n_tied_left),
+        n_tied_edges_left=int(ref.n_tied_left),
+        n_flat_split_edges=int(n_flat),
+        n_centroids=int(n_cent),
+        n_flat_tets_left=int(ref.n_flat_left),
+        n_frozen_tets_split=int(n_frozen),
     )
     # copies: outputs never alias the inputs (X, T, F, L are the inputs themselves when nothing was split)
     return PolycubeResult(X=np.array(X, dtype=np.float64), T=np.array(T, dtype=np.int32),
@@ -253,7 +283,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, untangle, max_rounds, lbfgs
                           chart_plane=chart_plane, metrics=metrics)
 
 
-def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_iterations):
+def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_iterations, rings):
     """Elliptic untangling over the variables not ``fixed``, with one ghost tet per boundary face.
 
     Plane values and the along-axis coordinates of chart-boundary vertices stay fixed, so the chart
@@ -263,6 +293,11 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
     are local minima). The ghost tet of face f has the apex
     centroid + h a_L (affine in the face's vertices), so it inverts exactly when the face flips inside
     its plane; without it a chart can fold over itself with all real tets positive.
+
+    Fold-overs are local: the free variables of the vertices within ``rings`` tet rings of the
+    inverted tets and flipped faces move, with only the tets touching them in the energy (a few
+    thousand tets instead of the whole mesh); if inversions remain, the whole mesh is untangled from
+    there. Returns (z, total eps rounds).
     """
     nX, nF = len(X), len(F)
     # block_diag rows are ordered (axis, vertex); the untangler wants x[3 i + d]
@@ -273,19 +308,108 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
     average = sp.csr_matrix((np.full(rows.size, 1.0 / 3.0), (rows, cols)), shape=(3 * nF, 3 * nX))
     h = ell
     B_all = sp.vstack([B, average @ B]).tocsr()
-    c_all = np.concatenate([np.zeros(3 * nX), h * labels.DIRECTIONS[L].ravel()])
+    c_dir = np.concatenate([np.zeros(3 * nX), h * labels.DIRECTIONS[L].ravel()])
     N0, _ = face_normals(X, F)
     apex0 = X[F].mean(axis=1) + h * N0
     T_ghost = np.column_stack([F, nX + np.arange(nF)]).astype(np.int32)
     G_ghost, w_ghost = elliptic.reference_gradients(np.vstack([X, apex0]), T_ghost)
-    movable = ~fixed
-    c_all = c_all + B_all[:, fixed] @ z[fixed]
-    out = elliptic.untangle(np.vstack([T, T_ghost]), np.concatenate([G, G_ghost]),
-                            np.concatenate([np.abs(vol), w_ghost]), B_all[:, movable], c_all, z[movable],
-                            theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations)
+    T_all = np.vstack([T, T_ghost])
+    G_all = np.concatenate([G, G_ghost])
+    w_all = np.concatenate([np.abs(vol), w_ghost])
+    corners_real = np.column_stack([T_all[:, :3], np.where(T_all[:, 3] < nX, T_all[:, 3], T_all[:, 0])])
+    var_vertex = np.full(len(z), -1, dtype=np.int64)  # the vertex of each own (non-class) variable
+    Bc = B.tocoo()
+    var_vertex[Bc.col] = Bc.row // 3
+    ring_adj = sp.csr_matrix((np.ones(T.size * 4), (np.repeat(T.ravel(), 4), np.tile(T, (1, 4)).ravel())),
+                             shape=(nX, nX))
     z = z.copy()
-    z[movable] = out.z
-    return z, out.rounds
+    total_rounds = 0
+    r = max(int(rings), 1)
+    while True:
+        det = elliptic.determinants(B_all @ z + c_dir, T_all, G_all)
+        bad = det <= 0
+        if not bad.any():
+            return z, total_rounds
+        region = np.zeros(nX, dtype=bool)
+        region[corners_real[bad].ravel()] = True
+        for _ in range(r):
+            region = region | (ring_adj @ region.astype(np.float64) > 0)
+        whole = bool(region.all())
+        movable = ~fixed & ((var_vertex < 0) | region[np.maximum(var_vertex, 0)])
+        if not movable.any():
+            return z, total_rounds
+        touches = region[corners_real].any(axis=1)
+        c_all = c_dir + B_all[:, ~movable] @ z[~movable]
+        out = elliptic.untangle(T_all[touches], G_all[touches], w_all[touches], B_all[:, movable], c_all,
+                                z[movable], theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations)
+        z[movable] = out.z
+        total_rounds += out.rounds
+        if whole:
+            return z, total_rounds
+        r = nX  # second try: the whole mesh
+
+
+def _frozen_tets(X, T, F, L, Y=None, min_ratio=0.1):
+    """(nT,) and (nF,) bool: tets and boundary faces all of whose coordinates the untangler keeps fixed
+    (plane classes and the along-axis coordinates of chart-boundary vertices). Such a tet (or face,
+    whose ghost tet is then fixed) keeps whatever sign the ARAP result and the boundary straightening
+    give it, so it is refined before solving. With the start ``Y``, only those whose volume (area)
+    ratio at the straightened start projection is below ``min_ratio`` are returned."""
+    idx, n_planes = _variables(len(X), F, L)
+    is_plane = np.zeros(int(idx.max()) + 1, dtype=bool)
+    for d in range(3):
+        off = int(idx[:, d].min())
+        is_plane[off:off + n_planes[d]] = True
+    _, on_chain = _straighten_boundaries(X, F, L, idx, np.zeros(len(is_plane)), is_plane)
+    fixed = is_plane | on_chain
+    tets, faces = fixed[idx[T]].all(axis=(1, 2)), fixed[idx[F]].all(axis=(1, 2))
+    if Y is not None:  # only the ones that start (nearly) degenerate or inverted matter
+        z, _ = _straighten_boundaries(X, F, L, idx, _class_start(idx, Y, F, L), is_plane)
+        P = z[idx]
+        G, _ = tet_gradients(X, T)
+        tets &= np.linalg.det(deformation_gradients(G, P, T)) < min_ratio
+        N, _ = face_normals(P, F)
+        N0, _ = face_normals(X, F)
+        faces &= labels.fidelity(N, L) * np.linalg.norm(np.cross(*(P[F[:, 1:]] - P[F[:, :1]]).transpose(1, 0, 2)),
+                                                         axis=1) < min_ratio * np.linalg.norm(
+            np.cross(*(X[F[:, 1:]] - X[F[:, :1]]).transpose(1, 0, 2)), axis=1)
+    return tets, faces
+
+
+def _longest_allowed(X, S, pairs, allowed_keys, n):
+    """Per simplex of S, its longest edge whose key is in ``allowed_keys`` (sorted); (E, has)."""
+    a, b = S[:, pairs[:, 0]], S[:, pairs[:, 1]]
+    key = np.minimum(a, b).astype(np.int64) * n + np.maximum(a, b)
+    ok = np.isin(key, allowed_keys)
+    length = np.where(ok, np.linalg.norm(X[a] - X[b], axis=2), -1.0)
+    best = length.argmax(axis=1)
+    has = ok.any(axis=1)
+    rows = np.flatnonzero(has)
+    return np.stack([a[rows, best[rows]], b[rows, best[rows]]], axis=1), has
+
+
+def _split_frozen(X, T, F, L, Y, frozen, frozen_faces):
+    """Split the longest interior edge of every frozen tet (its midpoint is free; centroids if none)
+    and the longest chart-interior edge of every frozen face (the midpoint is free in the plane)."""
+    n = len(X)
+    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
+    fkey = fe[:, 0] * n + fe[:, 1]
+    bkeys = np.unique(fkey)
+    tet_keys = np.unique(np.sort(T[:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64) @ [n, 1])
+    E, has = _longest_allowed(X, T[frozen], refine.TET_EDGE_PAIRS, np.setdiff1d(tet_keys, bkeys), n)
+    # chart-interior boundary edges: both adjacent faces carry the same label
+    lab = np.tile(L, 3)
+    order = np.argsort(fkey, kind="stable")
+    k_sorted, l_sorted = fkey[order], lab[order]
+    first = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
+    same = l_sorted[first] == l_sorted[np.minimum(first + 1, len(order) - 1)]
+    E2, _ = _longest_allowed(X, F[frozen_faces], np.array([[0, 1], [1, 2], [2, 0]]), k_sorted[first][same], n)
+    E = np.concatenate([E, E2])
+    if len(E):
+        res = refine.split_edges(X, T, F, L, E, attributes=(Y,))
+    else:
+        res = refine.split_tets(X, T, F, L, np.flatnonzero(frozen)[~has], attributes=(Y,))
+    return res.X, res.T, res.F, res.L, res.attributes[0], res.n_split
 
 
 def _straighten_boundaries(X, F, L, idx, z, is_plane):
@@ -339,8 +463,9 @@ def _foldovers(P, T, G, F, L):
     return det, labels.fidelity(N, L) <= 0
 
 
-def _untangle_error(P, T, F, L, face2chart, det, flipped, ran):
+def _untangle_error(P, T, F, L, face2chart, det, flipped, ran, flat):
     bad_tets = np.flatnonzero(det <= 0)
+    n_flat = int(flat[bad_tets].sum())
     near = np.zeros(len(P), dtype=bool)
     near[T[bad_tets].ravel()] = True
     faces = np.flatnonzero(near[F].any(axis=1) | flipped)
@@ -351,9 +476,13 @@ def _untangle_error(P, T, F, L, face2chart, det, flipped, ran):
     err = UntangleError(
         f"Xp has {bad_tets.size} inverted tets (min det ratio {det.min():.3g}) and {int(flipped.sum())} "
         f"flipped boundary faces {what}, near {bad_charts.size} charts (first: {first(bad_charts)}, labels "
-        f"{chart_labels}). Repair the labeling (algorithm.md §4) or refine the tet mesh there."
+        f"{chart_labels}). "
+        + (f"{n_flat} of the inverted tets are forced flat by the plane classes (volume identically zero; "
+           "refine them, split_flat=True). " if n_flat else "")
+        + "Repair the labeling (algorithm.md §4) or refine the tet mesh there."
     )
     err.n_inverted = int(bad_tets.size)
+    err.n_forced_flat = n_flat
     err.n_flipped = int(flipped.sum())
     err.charts = bad_charts.tolist()
     err.labels = chart_labels

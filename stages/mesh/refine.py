@@ -4,10 +4,16 @@ A *tied edge* of axis d joins two vertices of one plane class of axis d (union o
 boundary triangles whose label axis is d) without being an edge of an axis-d triangle. The polycube
 constraints force such an edge into the class plane although it is not part of the chart, which
 flattens the tets around it. Splitting it at its midpoint gives a free vertex in between.
+
+A *forced-flat tet* has vertices so constrained by the plane classes that its volume is identically
+zero whatever the free coordinates (e.g. two vertices on one polycube edge line and two on a parallel
+one). Detection is exact and combinatorial (:func:`flat_tets`); :func:`refine_for_polycube` splits
+tied edges and flat tets until none is left (robustPolycube's "split bad tets" preprocessing).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -45,6 +51,71 @@ def plane_classes(nX, F, L, d):
     out = np.full(nX, -1, dtype=np.int32)
     out[touched] = compact.astype(np.int32)
     return out
+
+
+def class_variables(nX, F, L):
+    """(nX, 3) int64 variable id per vertex and axis: the plane class, else a vertex-own id.
+
+    Two coordinates of one axis are tied iff their ids are equal (ids of different axes are unrelated).
+    """
+    idx = np.empty((nX, 3), dtype=np.int64)
+    for d in range(3):
+        cls = plane_classes(nX, F, L, d).astype(np.int64)
+        idx[:, d] = np.where(cls >= 0, cls, nX + np.arange(nX))
+    return idx
+
+
+def _pattern_codes(V):
+    """(n,) 6-bit code of the equality pattern of the 4 ids of each row of V (n, 4) (bit k: pair k equal)."""
+    eq = V[:, TET_EDGE_PAIRS[:, 0]] == V[:, TET_EDGE_PAIRS[:, 1]]
+    return (eq * (1 << np.arange(6))).sum(axis=1)
+
+
+@lru_cache(maxsize=1)
+def _flat_table():
+    """(2**18,) bool: is a tet with per-axis equality codes (cx, cy, cz) identically flat?
+
+    Per axis d the column of the d-coordinates of the 4 vertices ranges over V_d, the span of the
+    indicator vectors of the equality groups. det[1 | c_x | c_y | c_z] is not identically zero iff one
+    can pick independent w_d in V_d / <1>, i.e. (Rado) iff dim(sum_{d in S} V_d) - 1 >= |S| for every
+    non-empty subset S of the axes.
+    """
+    codes, mats = [], []
+    for code in range(64):
+        eq = [(code >> k) & 1 for k in range(6)]
+        same = np.eye(4, dtype=bool)
+        for k, (a, b) in enumerate(TET_EDGE_PAIRS):
+            same[a, b] = same[b, a] = eq[k]
+        if not (same == ((same.astype(int) @ same.astype(int)) > 0)).all():
+            continue  # not transitive: no partition has this code
+        groups = np.unique(same, axis=0).T.astype(float)  # (4, k) indicator columns
+        M = np.zeros((4, 4))
+        M[:, :groups.shape[1]] = groups
+        codes.append(code)
+        mats.append(M)
+    codes, mats = np.array(codes), np.array(mats)
+    n = len(codes)
+    ix, iy, iz = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij"))
+    flat = np.zeros(ix.size, dtype=bool)
+    for S in ((0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2)):
+        parts = [mats[(ix, iy, iz)[d]] for d in S]
+        rank = np.linalg.matrix_rank(np.concatenate(parts, axis=2))
+        flat |= rank - 1 < len(S)
+    table = np.zeros(1 << 18, dtype=bool)
+    table[codes[ix] | (codes[iy] << 6) | (codes[iz] << 12)] = flat
+    return table
+
+
+def flat_in_parametrisation(V):
+    """(n,) bool: tets whose per-axis variable ids V (n, 4, 3) make the volume identically zero."""
+    V = np.asarray(V)
+    code = _pattern_codes(V[:, :, 0]) | (_pattern_codes(V[:, :, 1]) << 6) | (_pattern_codes(V[:, :, 2]) << 12)
+    return _flat_table()[code]
+
+
+def flat_tets(nX, T, F, L):
+    """(nT,) bool: forced-flat tets, whose volume is zero for every value of the class variables."""
+    return flat_in_parametrisation(class_variables(nX, F, L)[np.asarray(T)])
 
 
 def _keys(E, n):
@@ -174,3 +245,117 @@ def split_tied_edges(X, T, F, L, *, attributes=(), max_passes: int = 8) -> Split
         res = SplitResult(X=nxt.X, T=nxt.T, F=nxt.F, L=nxt.L, attributes=nxt.attributes,
                           n_split=res.n_split + nxt.n_split, rounds=res.rounds + nxt.rounds)
     return res
+
+
+def _chart_edge_keys(F, L, n):
+    """Per axis, sorted unique keys of the edges of the axis-d boundary triangles."""
+    ax = labels.axis(L)
+    return [np.unique(_keys(directed_edges(F[ax == d]), n)) for d in range(3)]
+
+
+def _flat_tet_edges(X, T, F, L, flat):
+    """For every flat tet, the edge whose midpoint split leaves both halves non-flat (-1 if none).
+
+    Candidates are scored exactly: the midpoint joins the axis-d class of the edge when the edge is an
+    edge of an axis-d triangle and is free otherwise. Interior edges are preferred (the midpoint is free
+    in all axes), then the longest. Returns (k,) int local edge ids (0..5, -1 = no edge works).
+    """
+    n = len(X)
+    idx = class_variables(n, F, L)
+    Tf = np.asarray(T)[flat]
+    k = len(Tf)
+    V = idx[Tf]  # (k, 4, 3)
+    chart_keys = _chart_edge_keys(F, L, n)
+    a, b = Tf[:, TET_EDGE_PAIRS[:, 0]], Tf[:, TET_EDGE_PAIRS[:, 1]]  # (k, 6)
+    ek = _keys(np.stack([a.ravel(), b.ravel()], axis=1), n).reshape(k, 6)
+    on_chart = np.stack([np.isin(ek, chart_keys[d]) for d in range(3)], axis=2)  # (k, 6, 3)
+    fresh = 3 * n + np.arange(k * 6 * 3).reshape(k, 6, 3)  # ids no vertex has
+    m = np.where(on_chart, idx[a], fresh)  # (k, 6, 3) ids of each candidate midpoint
+    ok = np.ones((k, 6), dtype=bool)
+    for e, (i, j) in enumerate(TET_EDGE_PAIRS):
+        for drop in (i, j):
+            child = V.copy()
+            child[:, drop] = m[:, e]
+            ok[:, e] &= ~flat_in_parametrisation(child)
+    length = np.linalg.norm(X[a] - X[b], axis=2)
+    score = np.where(ok, length + np.where(on_chart.any(axis=2), 0.0, length.max() + 1.0), -np.inf)
+    best = score.argmax(axis=1)
+    return np.where(ok.any(axis=1), best, -1)
+
+
+def split_tets(X, T, F, L, tets, *, attributes=()) -> SplitResult:
+    """Insert the centroid of every tet of ``tets`` (1-to-4 split; the centroid is a free interior vertex).
+
+    Boundary faces are unchanged; the children keep the orientation (vertex k replaced by the centroid).
+    """
+    X = np.asarray(X, dtype=np.float64)
+    T = np.asarray(T, dtype=np.int32)
+    tets = np.unique(np.asarray(tets, dtype=np.int64))
+    n = len(X)
+    m = n + np.arange(len(tets))
+    X2 = np.vstack([X, X[T[tets]].mean(axis=1)])
+    attrs = tuple(np.concatenate([A, np.asarray(A, dtype=np.float64)[T[tets]].mean(axis=1)]) for A in attributes)
+    children = np.repeat(T[tets][:, None, :], 4, axis=1)  # (k, 4, 4)
+    children[:, np.arange(4), np.arange(4)] = m[:, None]
+    keep = np.ones(len(T), dtype=bool)
+    keep[tets] = False
+    T2 = np.vstack([T[keep], children.reshape(-1, 4)]).astype(np.int32)
+    return SplitResult(X=X2, T=T2, F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
+                       attributes=attrs, n_split=len(tets), rounds=1)
+
+
+@dataclass(frozen=True)
+class PolycubeRefinement:
+    """Result of :func:`refine_for_polycube`: the refined mesh (``mesh``, a :class:`SplitResult`), the
+    numbers of tied-edge splits, flat-tet edge splits and centroid insertions, and what is left."""
+
+    mesh: SplitResult
+    n_tied_split: int
+    n_flat_split: int
+    n_centroids: int
+    n_tied_left: int
+    n_flat_left: int
+
+
+def refine_for_polycube(X, T, F, L, *, attributes=(), split_tied: bool = True, split_flat: bool = True,
+                        max_passes: int = 12) -> PolycubeRefinement:
+    """Split tied edges and forced-flat tets until none is left (or ``max_passes`` detection passes).
+
+    Per pass: tied edges (if ``split_tied``) and, for every forced-flat tet, the edge whose split makes
+    both halves non-flat are split at their midpoints together; a flat tet with no such edge gets its
+    centroid inserted in a pass without edge splits. Splits can create new tied edges or flat tets
+    (midpoints of boundary edges join plane classes), hence the passes.
+    """
+    res = SplitResult(X=np.asarray(X, dtype=np.float64), T=np.asarray(T, dtype=np.int32),
+                      F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
+                      attributes=tuple(np.asarray(A, dtype=np.float64) for A in attributes), n_split=0, rounds=0)
+    n_tied = n_flat = n_cent = 0
+    for _ in range(max_passes):
+        n = len(res.X)
+        tied = tied_edges(n, res.T, res.F, res.L)[0] if split_tied else np.zeros((0, 2), np.int32)
+        flat = flat_tets(n, res.T, res.F, res.L) if split_flat else np.zeros(len(res.T), bool)
+        if len(tied) == 0 and not flat.any():
+            break
+        E = tied
+        no_edge = np.zeros(0, dtype=np.int64)
+        if flat.any():
+            best = _flat_tet_edges(res.X, res.T, res.F, res.L, flat)
+            Tf = res.T[flat]
+            has = best >= 0
+            pick = TET_EDGE_PAIRS[best[has]]
+            Ef = np.stack([Tf[has][np.arange(has.sum()), pick[:, 0]], Tf[has][np.arange(has.sum()), pick[:, 1]]], 1)
+            E = np.concatenate([E, Ef]).astype(np.int64)
+            no_edge = np.flatnonzero(flat)[~has]
+            n_flat += len(np.unique(_keys(Ef, n))) if len(Ef) else 0
+        if len(E):
+            nxt = split_edges(res.X, res.T, res.F, res.L, E, attributes=res.attributes)
+            n_tied += len(tied)
+        else:
+            nxt = split_tets(res.X, res.T, res.F, res.L, no_edge, attributes=res.attributes)
+            n_cent += nxt.n_split
+        res = SplitResult(X=nxt.X, T=nxt.T, F=nxt.F, L=nxt.L, attributes=nxt.attributes,
+                          n_split=res.n_split + nxt.n_split, rounds=res.rounds + nxt.rounds)
+    n = len(res.X)
+    return PolycubeRefinement(mesh=res, n_tied_split=n_tied, n_flat_split=n_flat, n_centroids=n_cent,
+                              n_tied_left=len(tied_edges(n, res.T, res.F, res.L)[0]),
+                              n_flat_left=int(flat_tets(n, res.T, res.F, res.L).sum()))

@@ -301,6 +301,9 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     rounds = 0
     log = []
     for rounds in range(1, max_rounds + 1):
+        if z.size == 0:  # nothing to move: the determinants are what they are
+            rounds = 0
+            break
         E_prev, _ = fun(z, eps)
         z, E, nit = _lbfgs(lambda zz: fun(zz, eps), z, max_iter)
         det = determinants(B @ z + c, T, G)

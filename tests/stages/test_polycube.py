@@ -137,6 +137,57 @@ def test_sphere_with_deform_and_graphcut_labels_is_untangled():
     assert res.metrics.min_det_ratio > 0
 
 
+def test_forced_flat_tet_is_refined_into_a_valid_polycube():
+    """The twisted one-element box: the gap tet has two vertices on the (-Y,-Z) edge line and two on
+    the (+Y,+Z) one, so its volume is zero for every value of the class variables (the hexme_i11o_s1
+    failure, det -1e-16). Refining it gives a valid polycube; without refinement a clear error."""
+    from tests.stages.mesh.test_refine import twisted_box
+
+    X, T, F, L = twisted_box()
+    with pytest.raises(UntangleError, match="1 of the inverted tets are forced flat") as info:
+        polycube(X, T, F, L, X, split_flat=False)
+    assert info.value.n_inverted == 1 and info.value.n_forced_flat == 1
+    res = polycube(X, T, F, L, X)
+    assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
+    m = res.metrics
+    assert m.n_flat_split_edges == 1 and m.n_flat_tets_left == 0 and m.n_centroids == 0
+    assert m.n_frozen_tets_split == 0 and len(res.X) == len(X) + 1 and m.min_det_ratio > 0
+
+
+def test_frozen_tets_are_refined():
+    """A tet whose 4 vertices lie on chart boundaries has all 12 coordinates fixed while untangling
+    (likewise a face with its 3 vertices on chart boundaries: its ghost tet is fixed); its longest
+    interior (chart-interior) edge is split so that a free vertex can fix its sign (hexme_n10o_qtorus_cyl)."""
+    from stages.polycube import _frozen_tets, _split_frozen
+    from tests.stages.mesh.test_refine import twisted_box
+
+    X, T, F, L = twisted_box()  # every vertex is a box corner: everything is frozen
+    tets_frozen, faces_frozen = _frozen_tets(X, T, F, L)
+    assert tets_frozen.all() and faces_frozen.all()
+    # at the start only the forced-flat tet is degenerate (the others start positive and stay so)
+    assert _frozen_tets(X, T, F, L, X)[0].tolist() == [False] * 6 + [True]
+    X2, T2, F2, L2, Y2, k = _split_frozen(X, T, F, L, X + 1.0, tets_frozen, faces_frozen)
+    assert k > 0 and np.allclose(Y2, X2 + 1.0) and (tet_volumes(X2, T2) > 0).all()
+    tets_frozen, faces_frozen = _frozen_tets(X2, T2, F2, L2)
+    assert not tets_frozen.any() and faces_frozen.sum() < len(F)
+
+
+@pytest.mark.parametrize("rings", [1, 3, 1000])
+def test_local_untangling_of_a_folded_interior_vertex(rings):
+    """A start with one interior vertex pushed through its neighbours (iterations=0, so ARAP keeps it):
+    the fold-over is untangled in a few rings around it, whatever ``untangle_rings``."""
+    X, T, F = tets(*shapes.box((1.0, 1.0, 1.0), edge=0.2))
+    L = closest_labels(X, F)
+    inner = np.setdiff1d(np.arange(len(X)), F.ravel())
+    v = inner[np.argmin(np.linalg.norm(X[inner] - 0.5, axis=1))]
+    Y = X.copy()
+    Y[v] += np.array([0.35, 0.2, 0.1])
+    assert (tet_volumes(Y, T) <= 0).any()
+    res = polycube(X, T, F, L, Y, iterations=0, untangle_rings=rings)
+    assert_valid_polycube(res, float(np.sqrt(3.0)))
+    assert res.metrics.untangled and res.metrics.n_inverted_before_untangle > 0
+
+
 def test_opposite_labels_in_one_plane_class_are_rejected():
     X, T, F = tets(*shapes.box((1.0, 1.0, 1.0), edge=0.25))
     L = closest_labels(X, F)

@@ -85,3 +85,78 @@ def test_split_rejects_non_edges():
     X, T, F, L = one_tet()
     with pytest.raises(ValueError, match="not tet edges"):
         refine.split_edges(np.vstack([X, [[5, 5, 5]]]), T, F, L, [[0, 4]])
+
+
+def twisted_box(theta=0.3):
+    """A box one element across, twisted about x: 8 vertices on the 4 x-parallel edge lines, two
+    prisms of 3 tets each and the gap tet (0, 1, 2, 3) between their different quad diagonals. With
+    closest-axis labels, vertices 0, 1 lie on the (-Y, -Z) edge line and 2, 3 on the (+Y, +Z) one, so
+    the gap tet is forced flat (positive at rest, zero volume for every value of the class variables)."""
+    yz = np.array([[0, 0], [0, 0], [1, 1], [1, 1], [1, 0], [1, 0], [0, 1], [0, 1]], float)
+    x = np.array([0, 1, 0, 1, 0, 1, 0, 1], float)
+    c, s = np.cos(theta * x), np.sin(theta * x)
+    q = yz - 0.5
+    X = np.column_stack([2 * x, 0.5 + c * q[:, 0] - s * q[:, 1], 0.5 + s * q[:, 0] + c * q[:, 1]])
+    T = np.array([[0, 4, 2, 1], [4, 2, 1, 5], [2, 1, 5, 3], [2, 6, 0, 3], [6, 0, 3, 7], [0, 3, 7, 1],
+                  [0, 1, 2, 3]])
+    v = tet_volumes(X, T)
+    T[v < 0] = T[v < 0][:, [1, 0, 2, 3]]
+    T = T.astype(np.int32)
+    F, _, _ = adjacency.boundary_facets(T)
+    N, _ = face_normals(X, F)
+    return X, T, F, labels.closest(N)
+
+
+def test_twisted_box_is_a_valid_mesh_with_one_forced_flat_tet():
+    X, T, F, L = twisted_box()
+    assert (tet_volumes(X, T) > 0).all() and len(F) == 12
+    assert tet_volumes(X, T).sum() == pytest.approx(signed_volume(X, F))
+    assert refine.flat_tets(len(X), T, F, L).tolist() == [False] * 6 + [True]
+    assert len(refine.tied_edges(len(X), T, F, L)[0]) == 0  # the tied-edge rule does not see it
+
+
+@pytest.mark.parametrize("ids, flat", [
+    ([[0, 0, 0], [1, 1, 1], [2, 2, 2], [3, 3, 3]], False),  # all free
+    ([[0, 0, 0], [1, 0, 0], [2, 1, 1], [3, 1, 1]], True),   # two vertices on each of two parallel lines
+    ([[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 3, 0]], True),   # all four in one plane class
+    ([[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 3, 1]], False),  # a face in a plane, apex off it
+    ([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 3, 3]], True),   # three vertices on one line
+    ([[0, 0, 0], [1, 0, 0], [2, 2, 2], [3, 3, 3]], False),  # one edge on a line
+    ([[0, 0, 0], [1, 1, 0], [2, 1, 1], [3, 0, 1]], False),  # one vertex on each edge line of a box
+])
+def test_flat_in_parametrisation_of_hand_picked_patterns(ids, flat):
+    assert refine.flat_in_parametrisation(np.array([ids])).tolist() == [flat]
+
+
+def test_flat_table_agrees_with_random_determinants():
+    """Exact rule = 'the determinant vanishes for random values of the variables' (generic check)."""
+    rng = np.random.default_rng(0)
+    V = rng.integers(0, 3, size=(4000, 4, 3))
+    vals = rng.standard_normal((4000, 3, 3))
+    P = np.take_along_axis(vals[:, None, :, :].repeat(4, 1), V[..., None], axis=3)[..., 0]  # (n, 4, 3)
+    det = np.linalg.det(P[:, 1:] - P[:, :1])
+    assert np.array_equal(refine.flat_in_parametrisation(V), np.abs(det) < 1e-9)
+
+
+def test_refine_for_polycube_splits_the_edge_between_the_two_lines():
+    X, T, F, L = twisted_box()
+    Y = X + 1.0
+    ref = refine.refine_for_polycube(X, T, F, L, attributes=(Y,))
+    res = ref.mesh
+    assert ref.n_flat_split == 1 and ref.n_centroids == 0 and ref.n_flat_left == 0 and ref.n_tied_left == 0
+    assert len(res.X) == 9 and np.allclose(res.attributes[0], res.X + 1.0)
+    assert (tet_volumes(res.X, res.T) > 0).all()
+    assert tet_volumes(res.X, res.T).sum() == pytest.approx(tet_volumes(X, T).sum())
+    assert not refine.flat_tets(len(res.X), res.T, res.F, res.L).any()
+
+
+def test_split_tets_inserts_centroids():
+    X, T, F, L = twisted_box()
+    res = refine.split_tets(X, T, F, L, [6], attributes=(2 * X,))
+    assert len(res.T) == 10 and len(res.X) == 9 and res.n_split == 1
+    assert np.allclose(res.X[8], X[T[6]].mean(axis=0)) and np.allclose(res.attributes[0][8], 2 * res.X[8])
+    assert (tet_volumes(res.X, res.T) > 0).all()
+    assert tet_volumes(res.X, res.T).sum() == pytest.approx(tet_volumes(X, T).sum())
+    assert np.array_equal(res.F, F)
+    # the centroid is free in all axes and no face of the flat tet is forced degenerate: no flat child
+    assert not refine.flat_tets(len(res.X), res.T, res.F, res.L).any()

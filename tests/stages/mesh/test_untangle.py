@@ -90,3 +90,11 @@ def test_hex_corner_tets_of_a_unit_cube_have_identity_frames():
     B, c = U.selection(index, Q)
     out = U.untangle(T, G, w, B, c, Q[6])
     assert out.n_inverted == 0
+
+
+def test_nothing_to_move_returns_the_start(cube):
+    X, T, _ = cube
+    G, w = U.reference_gradients(X, T)
+    B, c = U.selection(-np.ones((len(X), 3), dtype=np.int64), X)
+    out = U.untangle(T, G, w, B, c, np.zeros(0))
+    assert out.rounds == 0 and out.n_inverted == 0 and np.array_equal(out.X, X)
