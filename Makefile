@@ -20,8 +20,12 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# every model of ../shared/data/surfaces, repair on and off; the tables and plots land in benchmarks/results/
+SURFACES ?= ../shared/data/surfaces
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/hexcube bench $(SURFACES) --workers 2 --out runs/bench -c benchmarks/configs/bench.toml
+	mkdir -p benchmarks/results
+	cp runs/bench/RESULTS.md runs/bench/results.csv runs/bench/results.json runs/bench/*.png benchmarks/results/
 
 clean:
 	rm -rf runs .pytest_cache
