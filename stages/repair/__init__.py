@@ -31,9 +31,9 @@ from ._axis_lp import horizontal_classes
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 3
+VERSION = 4
 
-__all__ = ["repair", "RepairResult", "RepairMetrics", "VERSION"]
+__all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,7 @@ class RepairMetrics:
     quick_polycube_flipped_before: int  # the same for the input labelling
     quick_polycube_flipped_axes: list  # faces of the result's fast polycube folded by its X, Y, Z coordinate
     converged: bool                    # every axis feasible and the labelling strictly valid
+    reverted: bool                     # the unfinished repair improved nothing, so the input labels were kept
     labeling: LabelingReport           # validity of the result (on Y)
 
 
@@ -165,13 +166,35 @@ def repair(
     q = quick_polycube(Ys, surf.F, out.L)
     flipped = (q.n_flipped, quick_polycube(Ys, surf.F, L).n_flipped,
                flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist())
-    result = _result(out, L, report, flipped, enabled)
+    reverted = False
+    if enabled and (out.L != L).any() and (out.infeasible_after or not report.valid):
+        before = check_labeling(Ys, surf.F, L)
+        if not improves(out.infeasible_before, out.infeasible_after, flipped[1], flipped[0],
+                        before.valid, report.valid):
+            # an unfinished repair that made nothing better is not kept: the input goes on unchanged
+            out = _loop.Outcome(L=L.copy(), infeasible_before=out.infeasible_before,
+                                infeasible_after=list(out.infeasible_before), rounds=out.rounds, lp_s=out.lp_s,
+                                lp_retries=out.lp_retries, lp_disagreements=out.lp_disagreements)
+            report, reverted = before, True
+            qp = quick_polycube(Ys, surf.F, L)
+            flipped = (qp.n_flipped, qp.n_flipped, flipped_per_axis(Ys, surf.F, L, qp.P).sum(axis=1).tolist())
+    result = _result(out, L, report, flipped, enabled, reverted)
     if strict.ON:
         _check_result(result, len(F))
     return result
 
 
-def _result(out, L0, report, flipped, enabled) -> RepairResult:
+def improves(axes_before, axes_after, flips_before, flips_after, valid_before, valid_after) -> bool:
+    """Whether an unfinished repair is worth keeping: fewer infeasible axes, or as many with fewer
+    folded faces in the fast polycube, and never a valid labelling turned invalid."""
+    if valid_before and not valid_after:
+        return False
+    if len(axes_after) != len(axes_before):
+        return len(axes_after) < len(axes_before)
+    return flips_after < flips_before
+
+
+def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
     faces = [np.asarray(f, dtype=np.int32) for _, f, _ in out.steps]
     ptr = np.zeros(len(faces) + 1, dtype=np.int32)
     ptr[1:] = np.cumsum([len(f) for f in faces])
@@ -192,6 +215,7 @@ def _result(out, L0, report, flipped, enabled) -> RepairResult:
         quick_polycube_flipped_before=int(flipped[1]),
         quick_polycube_flipped_axes=[int(n) for n in flipped[2]],
         converged=bool(enabled and not out.infeasible_after and report.valid),
+        reverted=bool(reverted),
         labeling=report,
     )
     return RepairResult(

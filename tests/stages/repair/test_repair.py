@@ -279,3 +279,35 @@ def test_region_lp_gives_the_whole_surface_result(ring):  # §4.9: the restricti
     surf, _ = _surface.compact(X, F)
     whole = _loop.run(surf, X[surf.vert], L, _loop.Options(lp_region_rings=-1))
     assert np.array_equal(whole.L, r.L) and len(whole.steps) == r.metrics.steps_inserted == 1
+
+
+def test_an_unfinished_repair_is_kept_only_when_it_improves():
+    from stages.repair import improves
+
+    assert improves([0, 2], [2], 9, 30, True, True)          # one axis fewer
+    assert improves([2], [2], 9, 3, False, False)            # same axes, fewer folded faces
+    assert not improves([0, 2], [0, 2], 2, 5, True, False)   # the cinolib_torus case: worse on every count
+    assert not improves([2], [], 9, 0, True, False)          # never turn a valid labelling invalid
+    assert not improves([1], [0, 1], 0, 0, False, False)
+
+
+def test_repair_on_a_real_torus_never_makes_it_worse(surfaces_dir):
+    # in the benchmark (pytetwild tets) the repair of cinolib_torus once made things worse: the same two
+    # axes infeasible, fast-polycube flips 2 -> 5, validity lost; such results must now be reverted
+    from pipeline import io
+    from stages.deform import deform
+    from stages.label import label
+    from stages.mesh.validity import check_labeling
+    from stages.tetrahedralize import tetrahedralize
+
+    inp = io.load_input(str(surfaces_dir / "cinolib_torus.obj"))
+    t = tetrahedralize(inp.V, inp.F, backend="tetgen")
+    d = deform(t.X, t.T, t.F)
+    lab = label(d.Y, t.F, t.X)
+    r = repair(t.X, t.F, lab.L, d.Y)
+    m = r.metrics
+    assert len(m.infeasible_axes_after) <= len(m.infeasible_axes_before)
+    if check_labeling(d.Y, t.F, lab.L).valid:
+        assert m.labeling.valid
+    if m.reverted:
+        assert np.array_equal(r.L, lab.L) and m.steps_inserted == 0
