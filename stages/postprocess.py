@@ -22,11 +22,12 @@ from typing import Literal
 import numpy as np
 
 from .mesh import adjacency, checks
+from .mesh.errors import StageFailedError
 from .mesh import hexmesh
 from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
 from .mesh.simplices import face_normals
 
-VERSION = 2
+VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ def postprocess(
     untangle_iterations: int = 200,
     project: bool = True,
     feature_angle_deg: float = 35.0,
+    allow_inverted: bool = False,
 ) -> PostprocessResult:
     """Pad, untangle and smooth a hex mesh, projecting its boundary onto the input surface.
 
@@ -108,10 +110,18 @@ def postprocess(
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
         Dihedral angle above which an edge is a sharp feature (of the input and of the hex boundary).
+    allow_inverted : bool
+        Return a mesh that still has inverted hexes (for inspection) instead of failing.
 
     Returns
     -------
     PostprocessResult
+
+    Raises
+    ------
+    StageFailedError
+        Hexes with scaled Jacobian <= 0 remain after untangling and smoothing (unless
+        ``allow_inverted``): a broken mesh is never handed on as a result.
     """
     P = checks.as_points(P, name="P")
     H = checks.as_simplices(H, 8, len(P), name="H")
@@ -133,6 +143,14 @@ def postprocess(
         candidates.append(_finish(Pp, Hp, X, F, n_pad, **options))
     best = max(candidates, key=lambda c: (c["quality"].inverted == 0, c["quality"].min_scaled_jacobian,
                                           c["quality"].mean_scaled_jacobian))
+    q = best["quality"]
+    if q.inverted and not allow_inverted:
+        raise StageFailedError(
+            f"postprocess: {q.inverted} of {q.count} hexes remain inverted (scaled Jacobian <= 0, min "
+            f"{q.min_scaled_jacobian:.3g}) after untangling and smoothing, so the hex mesh is not usable. "
+            "The polycube map folds there (see 06_voxelize inverted_tets and 07_mapback n_inverted); set "
+            "postprocess.allow_inverted = true to write it anyway for inspection."
+        )
     metrics = PostprocessMetrics(
         hex=best["quality"],
         padding_hexes=int(best["n_pad"]),

@@ -81,6 +81,20 @@ def test_smoothing_never_lowers_the_minimum(curved):
     assert p.metrics.untangled is False
 
 
+def test_inverted_hexes_fail_the_stage_unless_allowed(box):
+    from stages.mesh.errors import StageFailedError
+
+    m, X, F = box
+    P = m.P.copy()
+    interior = np.setdiff1d(np.arange(len(P)), hexmesh.boundary_quads(m.H)[0].ravel())
+    P[interior[0]] += 3.0 * (P[m.H[0, 6]] - P[m.H[0, 0]]) + 5.0  # fold a hex through its neighbours
+    kw = dict(padding="off", untangle=False, smoothing=False)
+    with pytest.raises(StageFailedError, match="hexes remain inverted"):
+        postprocess(P, m.H, X, F, **kw)
+    p = postprocess(P, m.H, X, F, allow_inverted=True, **kw)
+    assert p.metrics.hex.inverted > 0
+
+
 def test_accept_moves_rejects_an_inverting_move():
     P = HEX_CORNERS.astype(float)
     H = np.arange(8)[None]
