@@ -14,6 +14,13 @@ COLUMNS = (
     ("steps_inserted", ("repair.steps_inserted",)),
     ("infeasible_axes_before", ("repair.infeasible_axes_before",)),
     ("infeasible_axes_after", ("repair.infeasible_axes_after",)),
+    ("triangles_relabeled", ("repair.triangles_relabeled",)),
+    ("repair_rounds", ("repair.rounds",)),
+    ("repair_converged", ("repair.converged",)),
+    ("repair_reverted", ("repair.reverted",)),
+    ("repair_lp_s", ("repair.lp_s",)),
+    ("quick_polycube_flipped", ("repair.quick_polycube_flipped",)),
+    ("labeling_valid", ("labeling.valid",)),
     ("hexes", ("hex.count", "voxelize.n_hex")),
     ("min_sj", ("hex.min_scaled_jacobian",)),
     ("mean_sj", ("hex.mean_scaled_jacobian",)),
@@ -26,6 +33,13 @@ COLUMNS = (
 GREGSON = (("#tets", "tets"), ("#charts", "charts"), ("#corners", "corners"), ("#steps", "steps_inserted"),
            ("#hex", "hexes"), ("min SJ", "min_sj"), ("avg SJ", "mean_sj"), ("#SJ<0.2", "hexes_sj_below_0_2"),
            ("Hausdorff", "hausdorff_rel"), ("t_total", "t_total"))
+
+#: the label-repair table of RESULTS.md (repair-on runs): header -> result column
+REPAIR = (("#tri", "triangles"), ("infeasible before", "infeasible_axes_before"),
+          ("infeasible after", "infeasible_axes_after"), ("#steps", "steps_inserted"),
+          ("#relabelled", "triangles_relabeled"), ("rounds", "repair_rounds"), ("LP s", "repair_lp_s"),
+          ("t_repair", "t_repair"), ("fast-polycube flips", "quick_polycube_flipped"),
+          ("valid", "labeling_valid"), ("converged", "repair_converged"), ("reverted", "repair_reverted"))
 
 #: published figures (sources and caveats: benchmarks/REFERENCES.md)
 REFERENCES = (
@@ -89,6 +103,8 @@ def _fmt(v, col=""):
         return "\u2013"
     if isinstance(v, bool):
         return "yes" if v else "no"
+    if isinstance(v, list):  # axes 0..2
+        return "".join("XYZ"[int(d)] for d in v) or "none"
     if isinstance(v, float):
         if col.startswith("t_"):
             return f"{v:.1f}"
@@ -125,6 +141,14 @@ def results_markdown(rows, meta, plots) -> str:
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)
                          + f" | {_fmt(r.get('peak_rss_mb'), 't_')} | {outcome} |")
+    if "on" in modes:
+        lines += ["", "## Label repair", "", "Repair-on runs: infeasible axes of the per-axis LP before and "
+                  "after the repair, steps and relabelled triangles, the fast polycube's folded faces, whether "
+                  "the result is valid and every axis feasible (converged), and whether an unfinished repair "
+                  "that improved nothing was reverted to the input labels.", "",
+                  "| model | " + " | ".join(h for h, _ in REPAIR) + " |", "|---|" + "---:|" * len(REPAIR)]
+        lines += [f"| {r['model']} | " + " | ".join(_fmt(r.get(col), col) for _, col in REPAIR) + " |"
+                  for r in rows if r["mode"] == "on" and r.get("infeasible_axes_before") is not None]
     if set(modes) == {"on", "off"}:
         lines += ["", "## With and without repair", ""] + _comparison(rows)
     failed = [r for r in rows if not r["success"]]

@@ -130,31 +130,39 @@ def _frames(P, G):
     return np.matmul(P.transpose(0, 2, 1), G)
 
 
-def _cofactor(J):
-    """(nT, 3, 3) cofactor matrices (d det / d J), columns = cross products of the other columns."""
-    a, b, c = J[:, :, 0], J[:, :, 1], J[:, :, 2]
+def _energy(J, w, eps, theta):
+    """Energy, its gradient w.r.t. J and det J, with J as (3, 3, nT) contiguous entry arrays.
+
+    J[c, j] is one (nT,) array per entry, so every step below is an elementwise operation on
+    contiguous vectors (batched (nT, 3, 3) matrix code spends its time on strides and tiny matmuls).
+    """
+    # cofactor C = d det / d J: column k is the cross product of the other two columns
     C = np.empty_like(J)
-    for k, (u, v) in enumerate(((b, c), (c, a), (a, b))):
-        C[:, 0, k] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
-        C[:, 1, k] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
-        C[:, 2, k] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-    return C
-
-
-def _tet_energy(P, G, w, eps, theta):
-    """Energy and its gradient w.r.t. the tet corner positions P (nT, 4, 3)."""
-    J = _frames(P, G)
-    C = _cofactor(J)
-    D = (J[:, :, 0] * C[:, :, 0]).sum(axis=1)
+    for k, (u, v) in enumerate(((1, 2), (2, 0), (0, 1))):
+        a, b = J[:, u], J[:, v]
+        C[0, k] = a[1] * b[2] - a[2] * b[1]
+        C[1, k] = a[2] * b[0] - a[0] * b[2]
+        C[2, k] = a[0] * b[1] - a[1] * b[0]
+    D = J[0, 0] * C[0, 0] + J[1, 0] * C[1, 0] + J[2, 0] * C[2, 0]
     s = np.sqrt(eps * eps + D * D)
     c = chi(D, eps)
     dc = c / s  # chi'(D)
-    f = (J * J).sum(axis=(1, 2))
+    f = np.einsum("ijt,ijt->t", J, J)
     c23 = 1.0 / np.cbrt(c) ** 2
     E_t = (1.0 - theta) * f * c23 + theta * (1.0 + D * D) / c
     dD = (1.0 - theta) * (-2.0 / 3.0) * f * c23 / c * dc + theta * (2.0 * D / c - (1.0 + D * D) * dc / (c * c))
-    dJ = ((2.0 * (1.0 - theta)) * c23 * w)[:, None, None] * J + (dD * w)[:, None, None] * C
-    return float(np.dot(w, E_t)), np.matmul(G, dJ.transpose(0, 2, 1)), D  # dE/dP_i[c] = sum_j dJ[c,j] G[i,j]
+    dJ = ((2.0 * (1.0 - theta)) * c23 * w) * J + (dD * w) * C
+    return float(np.dot(w, E_t)), dJ, D
+
+
+def _jacobian_matrix(T, G, n_coords):
+    """(9 nT, n_coords) CSR K with ``(K x).reshape(3, 3, nT)[c, j] = sum_i x[3 T[t, i] + c] G[t, i, j]``."""
+    nT = len(T)
+    t, i, c, j = np.meshgrid(np.arange(nT), np.arange(4), np.arange(3), np.arange(3), indexing="ij")
+    rows = ((c * 3 + j) * nT + t).ravel()
+    cols = (3 * np.asarray(T, dtype=np.int64)[t, i] + c).ravel()
+    vals = np.asarray(G, dtype=np.float64)[t, i, j].ravel()
+    return sp.csr_matrix((vals, (rows, cols)), shape=(9 * nT, n_coords))
 
 
 def energy_and_gradient(x, T, G, w, eps, theta):
@@ -167,9 +175,9 @@ def energy_and_gradient(x, T, G, w, eps, theta):
     E : float; dE/dx : (3 nX,) float64.
     """
     x = np.asarray(x, dtype=np.float64).ravel()
-    E, dP, _ = _tet_energy(x.reshape(-1, 3)[T], G, w, eps, theta)
-    idx = (3 * np.asarray(T)[:, :, None] + np.arange(3)).ravel()
-    return E, np.bincount(idx, weights=dP.ravel(), minlength=x.size)
+    K = _jacobian_matrix(T, G, x.size)
+    E, dJ, _ = _energy((K @ x).reshape(3, 3, len(T)), np.asarray(w, dtype=np.float64), eps, theta)
+    return E, K.T @ dJ.ravel()
 
 
 def determinants(x, T, G):
@@ -256,8 +264,8 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     eps starts at sqrt(1e-12 + 0.04 min(det, 0)^2) and follows the paper's rule
     mu = (1 - sigma) chi_eps(min det), eps <- 2 sqrt(mu (mu - min det)) if min det < mu else 1e-10,
     sigma = max(1 - E / E_prev, 0.1). Cost per evaluation O(nT), fully vectorised (the tet corner
-    gather is folded into one sparse matrix M = S B, so an evaluation is two sparse mat-vecs plus
-    batched 3x3 algebra); the minimiser is a small numpy L-BFGS (:func:`_lbfgs`).
+    gather and the reference gradients are folded into one sparse matrix M from z to the 9 entries
+    of every J, so an evaluation is two sparse mat-vecs plus elementwise vector algebra); the minimiser is a small numpy L-BFGS (:func:`_lbfgs`).
 
     ``B`` may have more rows than real vertices: extra "virtual" vertices whose positions are affine
     in the variables (the polycube's ghost apexes over boundary faces) join tets like real ones.
@@ -283,17 +291,16 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         if mean_det > 0:
             G = G / np.cbrt(mean_det)
 
-    # gather matrix of the tet corner coordinates composed with the parametrisation: P = M z + m
+    # J entries of every tet as one sparse map of the variables: J = M z + m, (9 nT) in (3, 3, nT) order
     nT = len(T)
-    cols = (3 * T[:, :, None] + np.arange(3)).ravel()
-    S = sp.csr_matrix((np.ones(cols.size), (np.arange(cols.size), cols)), shape=(cols.size, B.shape[0]))
-    M = (S @ B).tocsr()
+    K = _jacobian_matrix(T, G, B.shape[0])
+    M = (K @ B).tocsr()
     Mt = M.T.tocsr()
-    m = S @ c
+    m = K @ c
 
     def fun(zz, eps):
-        E, dP, _ = _tet_energy((M @ zz + m).reshape(nT, 4, 3), G, w, eps, theta)
-        return E, Mt @ dP.ravel()
+        E, dJ, _ = _energy((M @ zz + m).reshape(3, 3, nT), w, eps, theta)
+        return E, Mt @ dJ.ravel()
 
     det = determinants(B @ z + c, T, G)
     eps = float(np.sqrt(1e-12 + 0.04 * min(det.min(), 0.0) ** 2))

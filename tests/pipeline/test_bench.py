@@ -130,8 +130,11 @@ def test_toy_bench_runs_both_modes_and_isolates_failures(monkeypatch, models, tm
     for text in ["## Repair on", "## Repair off", "| model | #tets | #charts | #corners | #steps | #hex | min SJ",
                  "## With and without repair", "| runs succeeded | 2/3 (67 %) | 1/3 (33 %) |",
                  "**hard**: succeeds only with repair on", "[easy](easy/repair_on/report.html)",
-                 "![Min scaled Jacobian per model](min_sj.png)", "0.13 \u2013 0.27", "0.887"]:
+                 "![Min scaled Jacobian per model](min_sj.png)", "0.13 \u2013 0.27", "0.887",
+                 "## Label repair", "| model | #tri | infeasible before | infeasible after | #steps |"]:
         assert text in md, text
+    repair_rows = [ln for ln in md.split("## Label repair")[1].splitlines() if ln.startswith("| hard |")]
+    assert len(repair_rows) == 1 and "| 1 | 0 | 2 |" in repair_rows[0]  # before, after, steps
     for png in ("min_sj.png", "success.png", "stage_times.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
 
