@@ -237,7 +237,7 @@ def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
 
 
 def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
-             normalize: bool = True, tol_static: float = 1e-5) -> UntangleOutcome:
+             normalize: bool = True, tol_static: float = 1e-5, patience: int = 8) -> UntangleOutcome:
     """Minimise the foldover-free elliptic energy over ``z`` with ``x = B z + c`` (L-BFGS, eps rounds).
 
     Parameters
@@ -254,6 +254,9 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         Rescale the reference so the w-weighted mean det J of the start is 1 (the energy is tuned for
         det J about 1; the scale of the result is not changed by this).
     tol_static : float, relative energy change below which a round with min det > 0 ends the loop.
+    patience : int
+        Stop after this many consecutive rounds in which inversions remain and neither their count fell
+        nor the minimum determinant rose by 1 % (a stalled run only burns time; 0 disables).
 
     Returns
     -------
@@ -307,6 +310,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     converged = False
     rounds = 0
     log = []
+    best, stalled = (np.inf, -np.inf), 0
     for rounds in range(1, max_rounds + 1):
         if z.size == 0:  # nothing to move: the determinants are what they are
             rounds = 0
@@ -319,6 +323,13 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         if min_det > 0 and abs(E_prev - E) <= tol_static * abs(E):
             converged = True
             break
+        n_inv = int((det <= 0).sum())
+        if n_inv < best[0] or min_det > best[1] + 0.01 * abs(best[1]):
+            best, stalled = (min(n_inv, best[0]), max(min_det, best[1])), 0
+        elif n_inv:
+            stalled += 1
+            if patience and stalled >= patience:
+                break
         sigma = max(1.0 - E / E_prev, 0.1) if E_prev > 0 else 0.1
         mu = (1.0 - sigma) * float(chi(np.array([min_det]), eps)[0])
         eps = 2.0 * np.sqrt(mu * (mu - min_det)) if min_det < mu else 1e-10
