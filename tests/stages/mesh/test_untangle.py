@@ -98,3 +98,24 @@ def test_nothing_to_move_returns_the_start(cube):
     B, c = U.selection(-np.ones((len(X), 3), dtype=np.int64), X)
     out = U.untangle(T, G, w, B, c, np.zeros(0))
     assert out.rounds == 0 and out.n_inverted == 0 and np.array_equal(out.X, X)
+
+
+def test_a_hopeless_run_stops_when_it_stalls(cube):
+    """A boundary vertex pushed through the cube with the boundary fixed cannot be untangled: the run
+    stops after ``patience`` rounds without progress instead of using every round."""
+    X, T, F = cube
+    G, w = U.reference_gradients(X, T)
+    boundary = np.unique(F)
+    inner = np.setdiff1d(np.arange(len(X)), boundary)
+    corner = boundary[np.argmin(np.linalg.norm(X[boundary], axis=1))]  # the (0, 0, 0) corner
+    Xb = X.copy()
+    Xb[corner] = [0.9, 0.9, 0.9]
+    index = -np.ones((len(X), 3), dtype=np.int64)
+    index[inner] = np.arange(3 * len(inner)).reshape(-1, 3)
+    B, c = U.selection(index, Xb)
+    kw = dict(max_rounds=40, max_iter=30)
+    out = U.untangle(T, G, w, B, c, Xb[inner].ravel(), patience=4, **kw)
+    assert out.n_inverted > 0 and not out.converged
+    assert out.rounds < 40
+    full = U.untangle(T, G, w, B, c, Xb[inner].ravel(), patience=0, **kw)
+    assert full.rounds == 40 and full.n_inverted >= out.n_inverted - 2
