@@ -8,6 +8,7 @@ class variables, so planarity survives untangling. An inverted polycube is never
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,11 @@ from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, 
                              singular_values, stiffness, tet_gradients)
 
 VERSION = 2
+
+#: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
+#: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only
+#: costs time
+RETRY_MAX_FOLDS = 24
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,7 @@ class PolycubeMetrics:
     n_flat_tets_left: int              # forced-flat tets still present after refinement (should be 0)
     n_frozen_tets_split: int           # tets/faces with every coordinate fixed while untangling and (nearly)
                                        # degenerate at the straightened start, refined before solving
+    refine_retries_used: int           # solves repeated after splitting the edges around left-over fold-overs
 
 
 @dataclass(frozen=True)
@@ -63,7 +70,7 @@ class PolycubeResult:
 def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, split_flat: bool = True,
              untangle: bool = True,
              max_untangle_rounds: int = 30, untangle_iterations: int = 300,
-             untangle_theta: float = 0.25, untangle_rings: int = 3) -> PolycubeResult:
+             untangle_theta: float = 0.25, untangle_rings: int = 3, refine_retries: int = 2) -> PolycubeResult:
     """Deform the tet mesh so that every chart is planar and orthogonal to its label axis.
 
     Parameters
@@ -80,6 +87,10 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
     untangle_theta : float, volume-term weight of the elliptic energy.
     untangle_rings : int, tet rings around the fold-overs that move first (then, if inversions
         remain, the whole mesh).
+    refine_retries : int, times the whole solve is repeated after splitting the interior edges of the
+        tets still inverted (and the chart-interior edges of the faces still flipped) when untangling
+        leaves a few (at most ``RETRY_MAX_FOLDS``): the midpoints are free vertices, which is often all a tet wedged against a
+        polycube edge needs (a closest-labelled sphere: 2 inverted tets, none after one retry).
 
     Returns
     -------
@@ -121,8 +132,34 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
         raise InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
     checks.require_positive_tets(X, T, name="X")
     _require_one_sign_classes(len(X), F, L)
-    return _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
-                     untangle_iterations, untangle_theta, untangle_rings)
+    for attempt in range(max(int(refine_retries), 0) + 1):
+        try:
+            res = _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
+                            untangle_iterations, untangle_theta, untangle_rings)
+        except UntangleError as err:
+            if (attempt == refine_retries or not untangle or getattr(err, "mesh", None) is None
+                    or err.n_inverted + err.n_flipped > RETRY_MAX_FOLDS):
+                raise
+            X, T, F, L, Y = _split_around(*err.mesh, err.bad_tets, err.flipped_faces)
+            continue
+        return dataclasses.replace(res, metrics=dataclasses.replace(res.metrics, refine_retries_used=attempt))
+
+
+def _split_around(X, T, F, L, Y, bad_tets, flipped_faces):
+    """Split every interior edge of the ``bad_tets`` and the longest chart-interior edge of every face in
+    ``flipped_faces``; returns the refined (X, T, F, L, Y)."""
+    n = len(X)
+    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
+    E = np.sort(T[bad_tets][:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64)
+    E = np.unique(E[~np.isin(E @ [n, 1], fe @ [n, 1])], axis=0)
+    if len(E):
+        r = refine.split_edges(X, T, F, L, E, attributes=(Y,))
+        X, T, F, L, Y = r.X, r.T, r.F, r.L, r.attributes[0]
+    if len(flipped_faces):
+        faces = np.zeros(len(F), dtype=bool)
+        faces[flipped_faces[flipped_faces < len(F)]] = True  # the face ids of F before the tet splits
+        X, T, F, L, Y, _ = _split_frozen(X, T, F, L, Y, np.zeros(len(T), dtype=bool), faces)
+    return X, T, F, L, Y
 
 
 def _require_one_sign_classes(nX, F, L):
@@ -243,7 +280,10 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
     n_inv, n_flip = int((det <= 0).sum()), int(flipped.sum())
     if n_inv or n_flip:
         flat = refine.flat_tets(nX, T, F, L)
-        raise _untangle_error(P, T, F, L, face2chart, det, flipped, ran, flat)
+        err = _untangle_error(P, T, F, L, face2chart, det, flipped, ran, flat)
+        err.mesh = (X, T, F, L, Y)  # the refined mesh, for a retry
+        err.bad_tets, err.flipped_faces = np.flatnonzero(det <= 0), np.flatnonzero(flipped)
+        raise err
     if strict.ON:
         checks.require_positive_tets(P, T, name="Xp")
 
@@ -275,6 +315,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
         n_centroids=int(n_cent),
         n_flat_tets_left=int(ref.n_flat_left),
         n_frozen_tets_split=int(n_frozen),
+        refine_retries_used=0,
     )
     # copies: outputs never alias the inputs (X, T, F, L are the inputs themselves when nothing was split)
     return PolycubeResult(X=np.array(X, dtype=np.float64), T=np.array(T, dtype=np.int32),

@@ -103,20 +103,18 @@ def test_sphere_splits_tied_edges_and_reports_inversions_when_untangling_is_off(
 
 
 @pytest.mark.slow
-def test_sphere_never_returns_an_inverted_polycube():
-    """Closest-axis labels on a coarse sphere: either a valid polycube or a clear UntangleError.
-
-    Known limitation (report): with tetgen at edge 0.2 one tet next to a polycube edge stays inverted.
-    """
+def test_sphere_is_untangled_after_splitting_around_the_left_over_inversions():
+    """Closest-axis labels on a coarse sphere: untangling leaves 2 tets wedged against a polycube edge
+    inverted (both with two fixed chain vertices); splitting their interior edges and solving again
+    removes them."""
     X, T, F = tets(*shapes.sphere(edge=0.2))
     L = closest_labels(X, F)
-    try:
-        res = polycube(X, T, F, L, X)
-    except UntangleError as err:
-        assert err.n_inverted + err.n_flipped > 0 and err.charts
-        pytest.xfail(f"sphere not untangled: {err}")
+    with pytest.raises(UntangleError, match="inverted tets") as info:
+        polycube(X, T, F, L, X, refine_retries=0)
+    assert 0 < info.value.n_inverted <= 4 and info.value.charts
+    res = polycube(X, T, F, L, X)
     assert_valid_polycube(res, 2.0)
-    assert res.metrics.n_split_edges > 0
+    assert res.metrics.refine_retries_used == 1 and len(res.X) > len(X)
 
 
 @pytest.mark.slow
@@ -145,7 +143,7 @@ def test_forced_flat_tet_is_refined_into_a_valid_polycube():
 
     X, T, F, L = twisted_box()
     with pytest.raises(UntangleError, match="1 of the inverted tets are forced flat") as info:
-        polycube(X, T, F, L, X, split_flat=False)
+        polycube(X, T, F, L, X, split_flat=False, refine_retries=0)
     assert info.value.n_inverted == 1 and info.value.n_forced_flat == 1
     res = polycube(X, T, F, L, X)
     assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
@@ -212,3 +210,21 @@ def test_inputs_unchanged_and_result_types():
     for v in dataclasses.asdict(res.metrics).values():
         assert isinstance(v, (int, float, bool, str, list))
     assert res.Xp is not Y and not np.shares_memory(res.X, X)
+
+
+@pytest.mark.slow
+def test_unrealisable_ring_fails_clearly_and_its_repair_gives_a_polycube():
+    """The ring whose top descends all the way round (T3): its closest-axis labels cannot be realised, so
+    the stage fails with an UntangleError naming charts (no retry: far too many folds for one), never a
+    folded polycube; with the repair's step it deforms without a fold."""
+    from stages.repair import repair
+
+    X, T, F = tets(*shapes.square_ring(edge=0.15))
+    L = closest_labels(X, F)
+    with pytest.raises(UntangleError, match="inverted tets") as info:
+        polycube(X, T, F, L, X, max_untangle_rounds=10, untangle_iterations=100)
+    assert info.value.n_inverted + info.value.n_flipped > 0 and info.value.charts
+    r = repair(X, F, L, X)
+    assert r.metrics.steps_inserted >= 1 and r.metrics.infeasible_axes_after == []
+    res = polycube(X, T, F, r.L, X)
+    assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
