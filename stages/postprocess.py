@@ -1,5 +1,8 @@
 """Post-processing of a hex mesh (P, H) against the input surface (X, F): padding, smoothing, untangling, quality (algorithm.md §2.6).
 
+0. Folds at the surface: when hexes stay inverted with the boundary fixed, the boundary points near
+   them slide in their tangent planes during one more untangling (the map folds there; no interior
+   move undoes it), before padding.
 1. Padding: one pillow layer under the boundary (stages/mesh/hexmesh.pillow, mitred inward offset).
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
@@ -20,6 +23,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import scipy.sparse as sp
 
 from .mesh import adjacency, checks
 from .mesh.errors import StageFailedError
@@ -47,6 +51,7 @@ class PostprocessMetrics:
     padding_applied: bool       # with padding="auto": the padded mesh had the better quality
     smoothing_iterations_done: int
     untangled: bool             # the untangler's result was kept
+    slid_points: int            # boundary points released to slide in their tangent planes (0: not needed)
     input_min_scaled_jacobian: float
     n_feature_points: int       # hex boundary points on sharp feature curves
     n_corner_points: int        # hex boundary points fixed at feature corners
@@ -74,6 +79,7 @@ def postprocess(
     untangle: bool = True,
     untangle_rounds: int = 4,
     untangle_iterations: int = 200,
+    slide_rings: int = 3,
     project: bool = True,
     feature_angle_deg: float = 35.0,
     allow_inverted: bool = False,
@@ -106,6 +112,10 @@ def postprocess(
         Run the elliptic untangler (boundary fixed); its result is kept only if it is better.
     untangle_rounds, untangle_iterations : int
         Epsilon rounds and L-BFGS iterations per round of the untangler.
+    slide_rings : int
+        When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
+        boundary points within this many hex rings of them may slide in their tangent planes while
+        the mesh is untangled once more, before padding and smoothing (0 disables).
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
@@ -130,6 +140,9 @@ def postprocess(
     if padding not in ("auto", "on", "off"):
         raise ValueError(f"padding must be one of {{'auto', 'on', 'off'}}, got {padding!r}.")
     sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
+    n_slid = 0
+    if untangle and slide_rings > 0 and sj_in <= 0:
+        P, n_slid = _release_boundary_folds(P, H, slide_rings, untangle_rounds, untangle_iterations)
     cos_feat = np.cos(np.radians(feature_angle_deg))
     feat_E = _input_feature_edges(X, F, cos_feat)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
@@ -157,6 +170,7 @@ def postprocess(
         padding_applied=best["n_pad"] > 0,
         smoothing_iterations_done=int(best["done"]),
         untangled=bool(best["untangled"]),
+        slid_points=int(n_slid),
         input_min_scaled_jacobian=sj_in,
         n_feature_points=int(np.sum(best["kind"] == 1)),
         n_corner_points=int(np.sum(best["kind"] == 2)),
@@ -210,6 +224,52 @@ def _untangle(P, H, sj, fixed, rounds, iterations):
     if better:
         return np.ascontiguousarray(out.X), sj_new, True
     return P, sj, False
+
+
+def _release_boundary_folds(P, H, rings, rounds, iterations):
+    """Untangle with the boundary fixed, then, if hexes stay inverted, once more with the boundary points
+    near them sliding in their tangent planes (two variables each, x = p + a t1 + b t2). Inverted hexes at
+    the surface are folds of the map there that no interior move undoes; the later smoothing projects
+    the slid points back onto the input. Returns (P, number of slid points); the result is kept only
+    with fewer inverted hexes."""
+    from .mesh import untangle as ut
+
+    sj = scaled_jacobian(P, H)
+    Q, _ = hexmesh.boundary_quads(H)
+    on_surface = np.zeros(len(P), dtype=bool)
+    on_surface[Q.ravel()] = True
+    P1, sj1, _ = _untangle(P, H, sj, on_surface, rounds, iterations)
+    bad = sj1 <= 0
+    if not bad.any():
+        return P1, 0
+    near = np.zeros(len(P), dtype=bool)
+    near[H[bad].ravel()] = True
+    for _ in range(rings):
+        near[H[near[H].any(axis=1)].ravel()] = True
+    slide = np.flatnonzero(on_surface & near)
+    free = np.flatnonzero(~on_surface)
+    n = hexmesh.point_normals(P1, Q, len(P))[slide]
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    nf, ns = len(free), len(slide)
+    k = np.arange(3)
+    rows = np.concatenate([(3 * free[:, None] + k).ravel(), np.repeat((3 * slide[:, None] + k).ravel(), 2)])
+    cols = np.concatenate([np.arange(3 * nf),
+                           (3 * nf + 2 * np.arange(ns)[:, None, None] + np.arange(2)).repeat(3, axis=1).ravel()])
+    vals = np.concatenate([np.ones(3 * nf), np.stack([t1, t2], axis=2).ravel()])
+    B = sp.csr_matrix((vals, (rows, cols)), shape=(3 * len(P), 3 * nf + 2 * ns))
+    c = P1.ravel().copy()
+    c[(3 * free[:, None] + k).ravel()] = 0.0
+    edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
+    Tc, G, w = ut.hex_corner_tets(H, edge=edge)
+    out = ut.untangle(Tc, G, w, B, c, np.concatenate([P1[free].ravel(), np.zeros(2 * ns)]),
+                      max_rounds=rounds, max_iter=iterations)
+    sj2 = scaled_jacobian(out.X, H)
+    if np.sum(sj2 <= 0) < np.sum(bad):
+        return np.ascontiguousarray(out.X), ns
+    return P1, 0
 
 
 def _input_feature_edges(X, F, cos_feat):

@@ -7,6 +7,7 @@ from stages.mesh import hexmesh, shapes
 from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
+from stages.mesh.errors import StageFailedError
 from stages.postprocess import postprocess
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
@@ -119,3 +120,27 @@ def test_inputs_are_not_mutated(curved):
     P0, H0, X0 = m.P.copy(), m.H.copy(), X.copy()
     postprocess(m.P, m.H, X, F, smoothing_iterations=2)
     assert np.array_equal(P0, m.P) and np.array_equal(H0, m.H) and np.array_equal(X0, X)
+
+
+def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
+    """A top-surface point pushed tangentially past its neighbour folds two boundary hexes. No interior
+    move undoes that (the untangler keeps the boundary fixed), so before padding the boundary points
+    near the fold slide in their tangent planes; the smoothing then puts them back on the input."""
+    from stages.postprocess import _release_boundary_folds
+
+    m, X, F = box
+    P = m.P.copy()
+    top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & (P[:, 0] > 0.1) & (P[:, 0] < 0.9)
+                         & (P[:, 1] > 0.1) & (P[:, 1] < 0.5))
+    v = top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))]
+    P[v, 0] += 0.3  # 1.5 cells along +x, in the top plane
+    assert (scaled_jacobian(P, m.H) <= 0).sum() >= 2
+    P1, n_slid = _release_boundary_folds(P, m.H, 3, 4, 200)
+    assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
+    assert np.abs(P1[v, 2] - P[v, 2]) < 1e-9  # slid in the (flat) top plane
+    p = postprocess(P, m.H, X, F, padding="off")
+    assert p.metrics.slid_points > 0 and p.metrics.hex.inverted == 0
+    assert p.metrics.hex.hausdorff_rel < 1e-4 and p.metrics.hex.min_scaled_jacobian > 0.99
+    assert postprocess(P, m.H, X, F, padding="off", smoothing=False).metrics.hex.inverted == 0
+    with pytest.raises(StageFailedError, match="remain inverted"):  # the fixed-boundary untangler alone
+        postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0)
