@@ -145,9 +145,25 @@ def run_bench(paths=(), *, out="bench", config=None, overrides=(), workers=None,
         r["report"] = f"{r['run']}/{report.REPORT}" if (out / r["run"] / report.REPORT).is_file() else ""
     meta = {"config": str(config) if config else None, "overrides": list(overrides), "until": stages_until,
             "modes": list(modes), "note": note, "workers": workers, "scheduler": scheduler,
-            "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+            "created": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_version()}
     files = write_results(out, records, meta)
     return BenchResult(out=out, records=records, modes=modes, note=note, files=files)
+
+
+def code_version() -> str | None:
+    """``git describe``-style id of the hexcube source the stages ran from (``+dirty`` with local edits),
+    or None outside a git checkout: benchmark tables name the code that produced them."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "") if head else None
 
 
 def _run_in_process(jobs, cfgs, progress):

@@ -123,7 +123,8 @@ def results_markdown(rows, meta, plots) -> str:
     lines.append(f"{len(models)} model(s), {len(rows)} run(s); config `{meta.get('config') or 'defaults'}`"
                  + (f", overrides `{' '.join(meta['overrides'])}`" if meta.get("overrides") else "")
                  + (f", stopped after `{meta['until']}`" if meta.get("until") else "")
-                 + f"; generated {meta.get('created', '')}.")
+                 + f"; generated {meta.get('created', '')}"
+                 + (f" from code `{meta['code']}`" if meta.get("code") else "") + ".")
     if meta.get("note"):
         lines += ["", f"**Note:** {meta['note']}"]
     methods = {r["peak_rss_method"] for r in rows if r.get("peak_rss_method")}

@@ -127,6 +127,8 @@ def test_toy_bench_runs_both_modes_and_isolates_failures(monkeypatch, models, tm
     data = json.loads((out / "results.json").read_text())
     assert data["meta"]["modes"] == ["on", "off"] and len(data["runs"]) == 6
     md = (out / "RESULTS.md").read_text()
+    assert data["meta"]["code"] == bench.code_version()  # None outside a git checkout
+    assert data["meta"]["code"] is None or f"from code `{data['meta']['code']}`" in md
     for text in ["## Repair on", "## Repair off", "| model | #tets | #charts | #corners | #steps | #hex | min SJ",
                  "## With and without repair", "| runs succeeded | 2/3 (67 %) | 1/3 (33 %) |",
                  "**hard**: succeeds only with repair on", "[easy](easy/repair_on/report.html)",

@@ -155,8 +155,11 @@ def test_thin_plate_opposite_labels_are_separated():  # T8
 
 
 @pytest.mark.xfail(strict=True, raises=RepairInfeasibleError,
-                   reason="open: on the tet boundary the dent's non-monotone +Z/-Y boundary (turning points) makes "
-                   "Y and Z infeasible in the LP (fast polycube: 12 folded faces); steps do not fix turning points")
+                   reason="open: the -Y chart reaches into the dent as a tongue whose flanks run along +y; "
+                   "flattening it in Y conflicts with the per-face wall rows of the +Z faces beside it "
+                   "(their height must rise along +y in the input geometry), so Y and Z are infeasible in "
+                   "the LP although the boundary is monotone along X (no turning point is detected); the "
+                   "rows are stricter than a polycube map, which straightens such a boundary")
 def test_bump_box_stays_valid_and_feasible():  # T9 (the dent moves the +Z/-Y boundary off the edge)
     X, F = tets(*shapes.bump_box())
     L = closest(X, F)
