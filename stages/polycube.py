@@ -132,17 +132,26 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
         raise InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
     checks.require_positive_tets(X, T, name="X")
     _require_one_sign_classes(len(X), F, L)
+    best = None
     for attempt in range(max(int(refine_retries), 0) + 1):
         try:
             res = _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
                             untangle_iterations, untangle_theta, untangle_rings)
         except UntangleError as err:
+            folds = err.n_inverted + err.n_flipped
+            if best is None or folds < best[0]:
+                best = (folds, err, attempt)
             if (attempt == refine_retries or not untangle or getattr(err, "mesh", None) is None
-                    or err.n_inverted + err.n_flipped > RETRY_MAX_FOLDS):
-                raise
+                    or folds > RETRY_MAX_FOLDS):
+                break
             X, T, F, L, Y = _split_around(*err.mesh, err.bad_tets, err.flipped_faces)
             continue
         return dataclasses.replace(res, metrics=dataclasses.replace(res.metrics, refine_retries_used=attempt))
+    _, err, at = best
+    if attempt:  # the attempt with the fewest folds is the one reported
+        err.args = (f"{err.args[0]} (attempt {at + 1} of {attempt + 1}: the edges around the folds were split "
+                    f"and the solve repeated {attempt} time(s))",)
+    raise err
 
 
 def _split_around(X, T, F, L, Y, bad_tets, flipped_faces):
