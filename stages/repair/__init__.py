@@ -28,10 +28,11 @@ from ..mesh.labels import NAMES
 from ..mesh.validity import LabelingReport, check_labeling
 from . import _loop, _surface
 from ._axis_lp import horizontal_classes
+from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 4
+VERSION = 5
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -48,6 +49,7 @@ class RepairMetrics:
     lp_retries: int                    # HiGHS status-4 retries with another method
     lp_disagreements: int              # slack LP feasible although the feasibility LP was not (tolerance)
     opposite_bands: int
+    coplanar_cuts: int                 # fans relabelled where +d and -d charts shared a plane class (vertex touches)
     cleanup_changed: int               # faces relabelled by the local cleanup
     stopped_by_guard: bool             # a labelling signature repeated
     quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result (after repair)
@@ -169,8 +171,10 @@ def repair(
     reverted = False
     if enabled and (out.L != L).any() and (out.infeasible_after or not report.valid):
         before = check_labeling(Ys, surf.F, L)
+        touches = (len(coplanar_opposite_touches(surf.F, L, surf.nV)[0]),
+                   len(coplanar_opposite_touches(surf.F, out.L, surf.nV)[0]))
         if not improves(out.infeasible_before, out.infeasible_after, flipped[1], flipped[0],
-                        before.valid, report.valid):
+                        before.valid, report.valid, *touches):
             # an unfinished repair that made nothing better is not kept: the input goes on unchanged
             out = _loop.Outcome(L=L.copy(), infeasible_before=out.infeasible_before,
                                 infeasible_after=list(out.infeasible_before), rounds=out.rounds, lp_s=out.lp_s,
@@ -184,11 +188,15 @@ def repair(
     return result
 
 
-def improves(axes_before, axes_after, flips_before, flips_after, valid_before, valid_after) -> bool:
-    """Whether an unfinished repair is worth keeping: fewer infeasible axes, or as many with fewer
-    folded faces in the fast polycube, and never a valid labelling turned invalid."""
+def improves(axes_before, axes_after, flips_before, flips_after, valid_before, valid_after,
+             coplanar_before=0, coplanar_after=0) -> bool:
+    """Whether an unfinished repair is worth keeping: fewer touches of opposite charts forced coplanar
+    (each one makes the polycube collapse), or fewer infeasible axes, or as many with fewer folded faces
+    in the fast polycube; never a valid labelling turned invalid."""
     if valid_before and not valid_after:
         return False
+    if coplanar_after < coplanar_before:
+        return True
     if len(axes_after) != len(axes_before):
         return len(axes_after) < len(axes_before)
     return flips_after < flips_before
@@ -209,6 +217,7 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
         lp_retries=int(out.lp_retries),
         lp_disagreements=int(out.lp_disagreements),
         opposite_bands=int(out.opposite_bands),
+        coplanar_cuts=int(out.coplanar_cuts),
         cleanup_changed=int(out.cleanup_changed),
         stopped_by_guard=bool(out.stopped_by_guard),
         quick_polycube_flipped=int(flipped[0]),

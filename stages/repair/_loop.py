@@ -1,6 +1,7 @@
 """Outer loop of the label repair (algorithm.md §4.7; Sokolov-Ray Algorithm 1) on a surface (V, F, L).
 
-round: local cleanup (step bands are kept) -> opposite-label bands -> per-axis feasibility LP (merged chart
+round: local cleanup (step bands are kept) -> opposite-label bands -> cuts between charts of one axis that
+a plane class forces coplanar with both signs -> per-axis feasibility LP (merged chart
 unknowns, the fast path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack
 LP (on the conflicting region of the ascending loops first, §4.9), one step per horizontal chart -> repeat.
 Every LP runs in the deformed input Y, with the label-implied rows of :func:`._axis_lp.wall_rows` on the
@@ -59,6 +60,7 @@ class Outcome:
     lp_retries: int = 0
     lp_disagreements: int = 0
     opposite_bands: int = 0
+    coplanar_cuts: int = 0
     cleanup_changed: int = 0
     stopped_by_guard: bool = False
 
@@ -107,6 +109,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         if n_bands:
             out.opposite_bands += n_bands
             out.L = Lo
+        _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, None))
         out.L = _untie(F, out.L, invalidity, out)
         untouched = rnd == 0 and np.array_equal(out.L, L)
         bad = list(out.infeasible_before) if untouched else infeasible_axes(Y, F, out.L, opt, out)
@@ -115,6 +118,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             out.infeasible_after = []
             if opt.split_corners:
                 _split_corners(Y, F, TT, opt, out)
+            _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, []))
             return out
         g = labeling_graph(Y, F, out.L, TT=TT)
         sig = (g.n_charts, g.n_boundaries, g.n_corners, invalidity(out.L), tuple(bad))
@@ -133,8 +137,26 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             out.stopped_by_guard = True  # the steps of the last round did not lower the jumps needed
             break
         last_slack = slack if inserted else last_slack
+    # the last round's steps may touch opposite charts
+    _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, infeasible_axes(Y, F, out.L, opt, out)))
     out.infeasible_after = infeasible_axes(Y, F, out.L, opt, out)
     return out
+
+
+def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard=None):
+    """Separate +d and -d charts that share a plane class (:func:`._opposite.separate_coplanar`).
+
+    ``guard = (opt, axes)``: the cuts are kept only if no axis outside ``axes`` (the infeasible ones;
+    None: those of the current labels) becomes infeasible (a fan relabel can tie a wall to a chart)."""
+    Lo, n_cuts = _opposite.separate_coplanar(Y, F, out.L, TT, invalidity)
+    if n_cuts and guard is not None:
+        opt, axes = guard
+        axes = infeasible_axes(Y, F, out.L, opt, out) if axes is None else axes
+        if not set(infeasible_axes(Y, F, Lo, opt, out)) <= set(axes):
+            return
+    if n_cuts:
+        out.coplanar_cuts += n_cuts
+        out.L = Lo
 
 
 def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:

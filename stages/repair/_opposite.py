@@ -78,3 +78,85 @@ def _shared_vertices(F, pairs):
     common = (a[:, :, None] == b[:, None, :]).any(axis=2)  # (k, 3) vertices of a that are in b
     idx = np.argsort(~common, axis=1, kind="stable")[:, :2]
     return np.take_along_axis(a, idx, axis=1)
+
+
+def coplanar_opposite_touches(F, L, nV):
+    """Vertices where charts of one axis touch inside a plane class that holds both signs of that axis.
+
+    The polycube gives every plane class one coordinate (:func:`stages.mesh.refine.plane_classes`: the
+    vertices of the axis-d faces, merged), so a +d chart and a -d chart in one class are forced coplanar:
+    the part between them collapses. Two charts of axis d share a class only through shared vertices
+    (an edge between them is an opposite-label boundary, handled by :func:`separate_opposite`), so
+    cutting every such touch inside the offending classes separates them.
+
+    Returns
+    -------
+    (k,) int64 touch vertices, (k,) int8 axis of each.
+    """
+    from ..mesh.labeling_graph import charts
+    from ..mesh.refine import plane_classes
+
+    _, f2c, _ = charts(F, L)
+    out_v, out_d = [], []
+    for d in range(3):
+        on = np.flatnonzero(labels.axis(L) == d)
+        if on.size == 0:
+            continue
+        cls = plane_classes(nV, F, L, d)
+        fc = cls[F[on, 0]]
+        sgn = labels.sign(L[on])
+        k = int(fc.max()) + 1
+        both = (np.bincount(fc, weights=sgn > 0, minlength=k) > 0) & (np.bincount(fc, weights=sgn < 0, minlength=k) > 0)
+        if not both.any():
+            continue
+        # (vertex, chart) incidences of the axis-d faces in the offending classes
+        bad = on[both[fc]]
+        vc = np.unique(np.stack([F[bad].ravel(), np.repeat(f2c[bad], 3)], axis=1), axis=0)
+        v, n = np.unique(vc[:, 0], return_counts=True)
+        touch = v[n >= 2]
+        out_v.append(touch)
+        out_d.append(np.full(len(touch), d, dtype=np.int8))
+    if not out_v:
+        return np.zeros(0, np.int64), np.zeros(0, np.int8)
+    return np.concatenate(out_v).astype(np.int64), np.concatenate(out_d)
+
+
+def separate_coplanar(V, F, L, TT, invalidity, max_passes: int = 6):
+    """Cut the touches of :func:`coplanar_opposite_touches` by one-ring relabels until no plane class
+    holds both signs of its axis.
+
+    At a touch vertex v of axis d, the faces around v of every axis-d chart but the largest take the
+    label (of another axis, present around v or not) that does not raise the local invalidity and fits
+    their normals best on V. Returns (L, number of fans relabelled).
+    """
+    from ..mesh.labeling_graph import charts
+
+    L = L.copy()
+    N, A = face_normals(V, F)
+    n_fans = 0
+    for _ in range(max_passes):
+        touch, axis = coplanar_opposite_touches(F, L, len(V))
+        if touch.size == 0:
+            break
+        _, f2c, _ = charts(F, L)
+        size = np.bincount(f2c)
+        for v, d in zip(touch.tolist(), axis.tolist()):  # loop over the few touch vertices
+            ring = np.flatnonzero((F == v).any(axis=1))
+            mine = ring[labels.axis(L[ring]) == d]
+            cs = np.unique(f2c[mine])
+            if cs.size < 2:
+                continue  # an earlier fan of this pass already cut it
+            keep = cs[np.argmax(size[cs])]
+            fan = mine[f2c[mine] != keep]
+            base = invalidity(L)
+            best = None
+            for lab in np.flatnonzero(labels.axis(np.arange(6)) != d).tolist():
+                trial = L.copy()
+                trial[fan] = lab
+                fid = float((labels.fidelity(N[fan], np.full(fan.size, lab)) * A[fan]).sum())
+                score = (invalidity(trial) > base, -fid)
+                if best is None or score < best[0]:
+                    best = (score, trial)
+            L = best[1]
+            n_fans += 1
+    return L, n_fans
