@@ -58,7 +58,7 @@ ALL_STAGES = (
           {"max_rounds": (0, 100)}),
     Stage("polycube", "stages.polycube", "polycube",
           {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F",
-           "L": "repair.L", "Y": "deform.Y"},
+           "L": "repair.L", "Y": "deform.Y", "L_input": "label.L"},
           {"iterations": (0, 1000)}),
     Stage("voxelize", "stages.voxelize", "voxelize",
           {"Xp": "polycube.Xp", "T": "polycube.T", "F": "polycube.F", "L": "polycube.L"},

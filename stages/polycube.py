@@ -22,7 +22,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 2
+VERSION = 3
 
 #: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
 #: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only
@@ -53,6 +53,7 @@ class PolycubeMetrics:
     n_frozen_tets_split: int           # tets/faces with every coordinate fixed while untangling and (nearly)
                                        # degenerate at the straightened start, refined before solving
     refine_retries_used: int           # solves repeated after splitting the edges around left-over fold-overs
+    used_input_labels: bool            # L could not be realised, the labels before repair (L_input) could
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,11 @@ class PolycubeResult:
     metrics: PolycubeMetrics
 
 
-def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, split_flat: bool = True,
+def polycube(X, T, F, L, Y, L_input=None, *, iterations: int = 10, split_tied: bool = True, split_flat: bool = True,
              untangle: bool = True,
              max_untangle_rounds: int = 30, untangle_iterations: int = 300,
-             untangle_theta: float = 0.25, untangle_rings: int = 3, refine_retries: int = 2) -> PolycubeResult:
+             untangle_theta: float = 0.25, untangle_rings: int = 3, refine_retries: int = 2,
+             fall_back_to_input_labels: bool = True) -> PolycubeResult:
     """Deform the tet mesh so that every chart is planar and orthogonal to its label axis.
 
     Parameters
@@ -78,6 +80,7 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
     X : (nX, 3) float64 rest positions; T : (nT, 4) int32 positive tets.
     F : (nF, 3) int32 boundary faces of T (outward); L : (nF,) int8 labels 0..5.
     Y : (nX, 3) float64 deformed positions (rotation-driven deformation), the start of ARAP.
+    L_input : (nF,) int8, optional, the labels before the repair.
     iterations : int, ARAP local/global iterations.
     split_tied : bool, split tied edges first (§2.0); without it flattened tets are left to the untangler.
     split_flat : bool, refine forced-flat tets (volume identically zero under the plane classes, e.g.
@@ -91,6 +94,10 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
         tets still inverted (and the chart-interior edges of the faces still flipped) when untangling
         leaves a few (at most ``RETRY_MAX_FOLDS``): the midpoints are free vertices, which is often all a tet wedged against a
         polycube edge needs (a closest-labelled sphere: 2 inverted tets, none after one retry).
+    fall_back_to_input_labels : bool, when ``L`` cannot be realised and ``L_input`` differs, deform with
+        ``L_input`` and return that polycube if it has no fold (metric ``used_input_labels``): the
+        repair's LPs are necessary conditions only, and a repaired labelling that the deformation
+        cannot realise must not lose a model whose input labels it can (hexme_i02o_m2).
 
     Returns
     -------
@@ -131,6 +138,27 @@ def polycube(X, T, F, L, Y, *, iterations: int = 10, split_tied: bool = True, sp
     if Y.shape != X.shape:
         raise InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
     checks.require_positive_tets(X, T, name="X")
+    args = (iterations, split_tied, split_flat, untangle, max_untangle_rounds, untangle_iterations,
+            untangle_theta, untangle_rings, refine_retries)
+    try:
+        return _with_retries(X, T, F, L, Y, *args)
+    except (InvalidLabelingError, UntangleError) as err:
+        if not fall_back_to_input_labels or L_input is None:
+            raise
+        L_input = checks.as_labels(L_input, len(F), name="L_input")
+        if np.array_equal(L_input, L):
+            raise
+        try:
+            res = _with_retries(X, T, F, L_input, Y, *args)
+        except (InvalidLabelingError, UntangleError):
+            err.args = (f"{err.args[0]} The labels before the repair (L_input) cannot be realised either.",)
+            raise err from None
+        return dataclasses.replace(res, metrics=dataclasses.replace(res.metrics, used_input_labels=True))
+
+
+def _with_retries(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
+                  untangle_iterations, untangle_theta, untangle_rings, refine_retries):
+    """:func:`_polycube`, repeated after :func:`_split_around` while a few tets or faces stay folded."""
     _require_one_sign_classes(len(X), F, L)
     best = None
     for attempt in range(max(int(refine_retries), 0) + 1):
@@ -325,6 +353,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
         n_flat_tets_left=int(ref.n_flat_left),
         n_frozen_tets_split=int(n_frozen),
         refine_retries_used=0,
+        used_input_labels=False,
     )
     # copies: outputs never alias the inputs (X, T, F, L are the inputs themselves when nothing was split)
     return PolycubeResult(X=np.array(X, dtype=np.float64), T=np.array(T, dtype=np.int32),

@@ -1,7 +1,6 @@
 """Outer loop of the label repair (algorithm.md §4.7; Sokolov-Ray Algorithm 1) on a surface (V, F, L).
 
-round: local cleanup (step bands are kept) -> opposite-label bands -> cuts between charts of one axis that
-a plane class forces coplanar with both signs -> per-axis feasibility LP (merged chart
+round: local cleanup (step bands are kept) -> opposite-label bands -> per-axis feasibility LP (merged chart
 unknowns, the fast path) -> for every infeasible axis (infeasible axes first, rotated on a deadlock): slack
 LP (on the conflicting region of the ascending loops first, §4.9), one step per horizontal chart -> repeat.
 Every LP runs in the deformed input Y, with the label-implied rows of :func:`._axis_lp.wall_rows` on the
@@ -10,7 +9,10 @@ coordinates solve every LP on it: the feasibility decision would be void). Stops
 feasible, after ``max_rounds`` rounds, when a (charts, boundaries, corners, invalidity) signature repeats
 (validity-first's guard against cycling), or when a round's steps do not lower the LP slack by
 ``min_progress``. Once every axis is feasible, strictly invalid corners are split by one-ring relabels
-that keep every axis feasible and do not collapse walls of the fast polycube (:mod:`._corners`).
+that keep every axis feasible and do not collapse walls of the fast polycube (:mod:`._corners`). Last, +d
+and -d charts that a plane class forces coplanar are cut apart (:func:`._opposite.separate_coplanar`),
+when that makes no axis infeasible; only then, so that the rounds run as without them (cutting inside
+the rounds changed the steps and lost a model that the rounds alone repair).
 """
 from __future__ import annotations
 
@@ -109,7 +111,6 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         if n_bands:
             out.opposite_bands += n_bands
             out.L = Lo
-        _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, None))
         out.L = _untie(F, out.L, invalidity, out)
         untouched = rnd == 0 and np.array_equal(out.L, L)
         bad = list(out.infeasible_before) if untouched else infeasible_axes(Y, F, out.L, opt, out)
@@ -146,12 +147,11 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
 def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard=None):
     """Separate +d and -d charts that share a plane class (:func:`._opposite.separate_coplanar`).
 
-    ``guard = (opt, axes)``: the cuts are kept only if no axis outside ``axes`` (the infeasible ones;
-    None: those of the current labels) becomes infeasible (a fan relabel can tie a wall to a chart)."""
+    ``guard = (opt, axes)``: the cuts are kept only if no axis outside ``axes`` (the infeasible ones)
+    becomes infeasible (a fan relabel can tie a wall to a chart)."""
     Lo, n_cuts = _opposite.separate_coplanar(Y, F, out.L, TT, invalidity)
     if n_cuts and guard is not None:
         opt, axes = guard
-        axes = infeasible_axes(Y, F, out.L, opt, out) if axes is None else axes
         if not set(infeasible_axes(Y, F, Lo, opt, out)) <= set(axes):
             return
     if n_cuts:

@@ -228,3 +228,28 @@ def test_unrealisable_ring_fails_clearly_and_its_repair_gives_a_polycube():
     assert r.metrics.steps_inserted >= 1 and r.metrics.infeasible_axes_after == []
     res = polycube(X, T, F, r.L, X)
     assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
+
+
+def test_labels_that_cannot_be_realised_fall_back_to_the_input_labels():
+    """A +X and a -X face touching at a vertex of the top force one plane for both (InvalidLabelingError);
+    given the labels before the repair (L_input), the stage deforms those instead and says so."""
+    V, F0 = shapes.box((1.0, 1.0, 1.0), edge=0.25)
+    X, T, F = tets(V, F0)
+    good = closest_labels(X, F)
+    bad = good.copy()
+    top = np.flatnonzero(good == 4)
+    inner = top[np.all(np.abs(X[F[top]][:, :, :2] - 0.5) < 0.3, axis=(1, 2))]  # away from the top's edges
+    v = np.bincount(F[inner].ravel()).argmax()
+    ring = inner[(F[inner] == v).any(axis=1)]
+    assert len(ring) >= 4
+    bad[ring[0]], bad[ring[2]] = 0, 1
+    with pytest.raises(InvalidLabelingError, match="coplanar"):
+        polycube(X, T, F, bad, X)
+    res = polycube(X, T, F, bad, X, good)
+    assert res.metrics.used_input_labels and np.array_equal(res.L, good)
+    assert_valid_polycube(res, float(np.sqrt(3.0)))
+    with pytest.raises(InvalidLabelingError, match="cannot be realised either"):
+        polycube(X, T, F, bad, X, bad[::-1].copy())
+    with pytest.raises(InvalidLabelingError):
+        polycube(X, T, F, bad, X, good, fall_back_to_input_labels=False)
+    assert not polycube(X, T, F, good, X, good).metrics.used_input_labels
