@@ -13,6 +13,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..mesh import labels
+from ..mesh.labeling_graph import charts
+from ..mesh.refine import plane_classes
 from ..mesh.simplices import face_normals
 
 
@@ -93,9 +95,6 @@ def coplanar_opposite_touches(F, L, nV):
     -------
     (k,) int64 touch vertices, (k,) int8 axis of each.
     """
-    from ..mesh.labeling_graph import charts
-    from ..mesh.refine import plane_classes
-
     _, f2c, _ = charts(F, L)
     out_v, out_d = [], []
     for d in range(3):
@@ -129,8 +128,6 @@ def separate_coplanar(V, F, L, TT, invalidity, max_passes: int = 6):
     label (of another axis, present around v or not) that does not raise the local invalidity and fits
     their normals best on V. Returns (L, number of fans relabelled).
     """
-    from ..mesh.labeling_graph import charts
-
     L = L.copy()
     N, A = face_normals(V, F)
     n_fans = 0
