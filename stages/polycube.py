@@ -186,9 +186,8 @@ def _split_around(X, T, F, L, Y, bad_tets, flipped_faces):
     """Split every interior edge of the ``bad_tets`` and the longest chart-interior edge of every face in
     ``flipped_faces``; returns the refined (X, T, F, L, Y)."""
     n = len(X)
-    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
     E = np.sort(T[bad_tets][:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64)
-    E = np.unique(E[~np.isin(E @ [n, 1], fe @ [n, 1])], axis=0)
+    E = np.unique(E[~np.isin(E @ [n, 1], _face_edge_keys(F, n))], axis=0)
     if len(E):
         r = refine.split_edges(X, T, F, L, E, attributes=(Y,))
         X, T, F, L, Y = r.X, r.T, r.F, r.L, r.attributes[0]
@@ -201,20 +200,12 @@ def _split_around(X, T, F, L, Y, bad_tets, flipped_faces):
 
 def _require_one_sign_classes(nX, F, L):
     for d in range(3):
-        cls = refine.plane_classes(nX, F, L, d)
-        on = np.flatnonzero(labels.axis(L) == d)
-        if on.size == 0:
-            continue
-        fc = cls[F[on, 0]]
-        pos = np.bincount(fc, weights=(labels.sign(L[on]) > 0), minlength=fc.max() + 1)
-        neg = np.bincount(fc, weights=(labels.sign(L[on]) < 0), minlength=fc.max() + 1)
-        bad = np.flatnonzero((pos > 0) & (neg > 0))
-        if bad.size:
-            faces = on[np.isin(fc, bad)]
+        on, fc, both = refine.mixed_sign_classes(nX, F, L, d)
+        if both.any():
             raise InvalidLabelingError(
-                f"L forces opposite charts coplanar: {bad.size} plane classes of axis {'XYZ'[d]} hold both "
-                f"+{'XYZ'[d]} and -{'XYZ'[d]} faces (first faces: {first(faces)}). Separate the two charts "
-                "(repair the labeling) before the polycube deformation."
+                f"L forces opposite charts coplanar: {int(both.sum())} plane classes of axis {'XYZ'[d]} hold "
+                f"both +{'XYZ'[d]} and -{'XYZ'[d]} faces (first faces: {first(on[both[fc]])}). Separate the two "
+                "charts (repair the labeling) before the polycube deformation."
             )
 
 
@@ -231,6 +222,15 @@ def _variables(nX, F, L):
         n_planes.append(k)
         offset += k + int(free.sum())
     return idx, n_planes
+
+
+def _plane_variables(idx, n_planes):
+    """(nz,) bool: the variables of :func:`_variables` that are plane classes (the first of every axis)."""
+    is_plane = np.zeros(int(idx.max()) + 1, dtype=bool)
+    for d in range(3):
+        off = int(idx[:, d].min())
+        is_plane[off:off + n_planes[d]] = True
+    return is_plane
 
 
 def _axis_selection(idx_d, offset, n_d):
@@ -304,9 +304,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
     rounds = 0
     ran = False
     if (n_inv0 or n_flip0) and untangle:
-        is_plane = np.zeros(len(z), dtype=bool)
-        for d in range(3):
-            is_plane[offsets[d]:offsets[d] + n_planes[d]] = True
+        is_plane = _plane_variables(idx, n_planes)
         z, on_chain = _straighten_boundaries(X, F, L, idx, z, is_plane)
         z, rounds = _untangle(X, T, F, L, G, vol, Bs, z, is_plane | on_chain, ell, theta, max_rounds,
                               lbfgs_iterations, untangle_rings)
@@ -435,10 +433,7 @@ def _frozen_tets(X, T, F, L, Y=None, min_ratio=0.1):
     give it, so it is refined before solving. With the start ``Y``, only those whose volume (area)
     ratio at the straightened start projection is below ``min_ratio`` are returned."""
     idx, n_planes = _variables(len(X), F, L)
-    is_plane = np.zeros(int(idx.max()) + 1, dtype=bool)
-    for d in range(3):
-        off = int(idx[:, d].min())
-        is_plane[off:off + n_planes[d]] = True
+    is_plane = _plane_variables(idx, n_planes)
     _, on_chain = _straighten_boundaries(X, F, L, idx, np.zeros(len(is_plane)), is_plane)
     fixed = is_plane | on_chain
     tets, faces = fixed[idx[T]].all(axis=(1, 2)), fixed[idx[F]].all(axis=(1, 2))
@@ -448,7 +443,6 @@ def _frozen_tets(X, T, F, L, Y=None, min_ratio=0.1):
         G, _ = tet_gradients(X, T)
         tets &= np.linalg.det(deformation_gradients(G, P, T)) < min_ratio
         N, _ = face_normals(P, F)
-        N0, _ = face_normals(X, F)
         faces &= labels.fidelity(N, L) * np.linalg.norm(np.cross(*(P[F[:, 1:]] - P[F[:, :1]]).transpose(1, 0, 2)),
                                                          axis=1) < min_ratio * np.linalg.norm(
             np.cross(*(X[F[:, 1:]] - X[F[:, :1]]).transpose(1, 0, 2)), axis=1)
@@ -467,12 +461,18 @@ def _longest_allowed(X, S, pairs, allowed_keys, n):
     return np.stack([a[rows, best[rows]], b[rows, best[rows]]], axis=1), has
 
 
+def _face_edge_keys(F, n):
+    """(3 nF,) undirected key of every face edge, edge j of all faces after edge j - 1 (so ``np.tile(L, 3)``
+    labels them)."""
+    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
+    return fe[:, 0] * n + fe[:, 1]
+
+
 def _split_frozen(X, T, F, L, Y, frozen, frozen_faces):
     """Split the longest interior edge of every frozen tet (its midpoint is free; centroids if none)
     and the longest chart-interior edge of every frozen face (the midpoint is free in the plane)."""
     n = len(X)
-    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
-    fkey = fe[:, 0] * n + fe[:, 1]
+    fkey = _face_edge_keys(F, n)
     bkeys = np.unique(fkey)
     tet_keys = np.unique(np.sort(T[:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64) @ [n, 1])
     E, has = _longest_allowed(X, T[frozen], refine.TET_EDGE_PAIRS, np.setdiff1d(tet_keys, bkeys), n)

@@ -53,6 +53,19 @@ def plane_classes(nX, F, L, d):
     return out
 
 
+def mixed_sign_classes(nX, F, L, d):
+    """The axis-d faces, the plane class of each, and the (k,) mask of the classes that hold both +d and
+    -d faces (such charts are forced coplanar: the solid between them collapses)."""
+    on = np.flatnonzero(labels.axis(L) == d)
+    if on.size == 0:
+        return on, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=bool)
+    cls = plane_classes(nX, F, L, d)[F[on, 0]]
+    k = int(cls.max()) + 1
+    sgn = labels.sign(L[on])
+    both = (np.bincount(cls, weights=sgn > 0, minlength=k) > 0) & (np.bincount(cls, weights=sgn < 0, minlength=k) > 0)
+    return on, cls, both
+
+
 def class_variables(nX, F, L):
     """(nX, 3) int64 variable id per vertex and axis: the plane class, else a vertex-own id.
 

@@ -139,24 +139,28 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             break
         last_slack = slack if inserted else last_slack
     # the last round's steps may touch opposite charts
-    _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, infeasible_axes(Y, F, out.L, opt, out)))
-    out.infeasible_after = infeasible_axes(Y, F, out.L, opt, out)
+    axes = infeasible_axes(Y, F, out.L, opt, out)
+    cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
+    out.infeasible_after = axes if cut_axes is None else cut_axes
     return out
 
 
-def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard=None):
+def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
     """Separate +d and -d charts that share a plane class (:func:`._opposite.separate_coplanar`).
 
     ``guard = (opt, axes)``: the cuts are kept only if no axis outside ``axes`` (the infeasible ones)
-    becomes infeasible (a fan relabel can tie a wall to a chart)."""
+    becomes infeasible (a fan relabel can tie a wall to a chart). Returns the infeasible axes of the
+    cut labels when they are kept, else None (nothing cut, or the cuts were not kept)."""
     Lo, n_cuts = _opposite.separate_coplanar(Y, F, out.L, TT, invalidity)
-    if n_cuts and guard is not None:
-        opt, axes = guard
-        if not set(infeasible_axes(Y, F, Lo, opt, out)) <= set(axes):
-            return
-    if n_cuts:
-        out.coplanar_cuts += n_cuts
-        out.L = Lo
+    if not n_cuts:
+        return None
+    opt, axes = guard
+    new = infeasible_axes(Y, F, Lo, opt, out)
+    if not set(new) <= set(axes):
+        return None
+    out.coplanar_cuts += n_cuts
+    out.L = Lo
+    return new
 
 
 def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> int:

@@ -14,7 +14,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..mesh import labels
 from ..mesh.labeling_graph import charts
-from ..mesh.refine import plane_classes
+from ..mesh.refine import mixed_sign_classes
 from ..mesh.simplices import face_normals
 
 
@@ -86,7 +86,7 @@ def coplanar_opposite_touches(F, L, nV):
     """Vertices where charts of one axis touch inside a plane class that holds both signs of that axis.
 
     The polycube gives every plane class one coordinate (:func:`stages.mesh.refine.plane_classes`: the
-    vertices of the axis-d faces, merged), so a +d chart and a -d chart in one class are forced coplanar:
+    vertices of the axis-d faces, merged; :func:`stages.mesh.refine.mixed_sign_classes`), so a +d chart and a -d chart in one class are forced coplanar:
     the part between them collapses. Two charts of axis d share a class only through shared vertices
     (an edge between them is an opposite-label boundary, handled by :func:`separate_opposite`), so
     cutting every such touch inside the offending classes separates them.
@@ -98,14 +98,7 @@ def coplanar_opposite_touches(F, L, nV):
     _, f2c, _ = charts(F, L)
     out_v, out_d = [], []
     for d in range(3):
-        on = np.flatnonzero(labels.axis(L) == d)
-        if on.size == 0:
-            continue
-        cls = plane_classes(nV, F, L, d)
-        fc = cls[F[on, 0]]
-        sgn = labels.sign(L[on])
-        k = int(fc.max()) + 1
-        both = (np.bincount(fc, weights=sgn > 0, minlength=k) > 0) & (np.bincount(fc, weights=sgn < 0, minlength=k) > 0)
+        on, fc, both = mixed_sign_classes(nV, F, L, d)
         if not both.any():
             continue
         # (vertex, chart) incidences of the axis-d faces in the offending classes
