@@ -247,28 +247,14 @@ def _release_boundary_folds(P, H, rings, rounds, iterations):
     for _ in range(rings):
         near[H[near[H].any(axis=1)].ravel()] = True
     slide = np.flatnonzero(on_surface & near)
-    free = np.flatnonzero(~on_surface)
-    n = hexmesh.point_normals(P1, Q, len(P))[slide]
-    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t1 = np.cross(n, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(n, t1)
-    nf, ns = len(free), len(slide)
-    k = np.arange(3)
-    rows = np.concatenate([(3 * free[:, None] + k).ravel(), np.repeat((3 * slide[:, None] + k).ravel(), 2)])
-    cols = np.concatenate([np.arange(3 * nf),
-                           (3 * nf + 2 * np.arange(ns)[:, None, None] + np.arange(2)).repeat(3, axis=1).ravel()])
-    vals = np.concatenate([np.ones(3 * nf), np.stack([t1, t2], axis=2).ravel()])
-    B = sp.csr_matrix((vals, (rows, cols)), shape=(3 * len(P), 3 * nf + 2 * ns))
-    c = P1.ravel().copy()
-    c[(3 * free[:, None] + k).ravel()] = 0.0
+    B, c, z0 = ut.sliding_selection(P1, np.flatnonzero(~on_surface), slide,
+                                    hexmesh.point_normals(P1, Q, len(P))[slide])
     edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
     Tc, G, w = ut.hex_corner_tets(H, edge=edge)
-    out = ut.untangle(Tc, G, w, B, c, np.concatenate([P1[free].ravel(), np.zeros(2 * ns)]),
-                      max_rounds=rounds, max_iter=iterations)
+    out = ut.untangle(Tc, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations)
     sj2 = scaled_jacobian(out.X, H)
     if np.sum(sj2 <= 0) < np.sum(bad):
-        return np.ascontiguousarray(out.X), ns
+        return np.ascontiguousarray(out.X), len(slide)
     return P1, 0
 
 
@@ -289,7 +275,6 @@ def _classify_boundary(P, Q, X, feat_E, cos_feat):
     midpoint lies on an input feature edge (within a quarter of its length).
     """
     import igl
-    import scipy.sparse as sp
 
     nP = len(P)
     e = Q[:, hexmesh.QUAD_EDGES].reshape(-1, 2)

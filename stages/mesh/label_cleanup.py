@@ -1,4 +1,4 @@
-"""Local cleanup of face labels L on a closed triangle surface (V, F): spikes, islands, charts with too few
+"""Local cleanup of face labels L on a closed triangle surface (V, F): spikes, teeth, islands, charts with too few
 boundaries (algorithm.md §2.2.3; evocube ``unspikeLabeling`` / ``removeChartMutation``).
 
 Opposite-label bands, high-valence corners and steps are the repair stage's job, not done here.
@@ -61,6 +61,44 @@ def unspike(F, L, TT, *, max_rounds=100):
     return L, max_rounds
 
 
+def untooth(F, L, TT, *, max_rounds=100):
+    """Give every tooth the label of the chart it sits on until none is left.
+
+    A tooth is a face all three of whose vertices touch one neighbouring chart (across one of its edges)
+    of another axis: that chart's plane holds the whole face, so no polycube realises its label (it
+    would be a degenerate wall; the repair LP's wall row of such a face has no solution). Such faces
+    are left by a jagged chart boundary whose triangles touch the chart on two edges' worth of vertices
+    but share only one edge with it, which :func:`unspike` does not see. Independent sets per round,
+    as in :func:`unspike`; every flip merges the face into a chart whose plane already holds it.
+
+    Returns
+    -------
+    L : (nF,) int8, n_rounds : int
+    """
+    L = np.asarray(L, dtype=np.int8).copy()
+    nF = len(L)
+    fid = np.arange(nF)
+    for rounds in range(max_rounds):
+        n_charts, f2c, _ = charts(F, L, TT)
+        touch = np.unique(F.astype(np.int64) * n_charts + f2c[:, None])  # (vertex, chart) incidences
+        target = np.full(nF, -1, dtype=np.int16)
+        for k in range(3):
+            c = f2c[TT[:, k]]
+            lab = L[TT[:, k]]
+            cand = (lab != L) & (labels.axis(lab) != labels.axis(L)) & (target < 0)
+            keys = F.astype(np.int64) * n_charts + c[:, None]
+            pos = np.minimum(np.searchsorted(touch, keys), len(touch) - 1)
+            hit = cand & (touch[pos] == keys).all(axis=1)
+            target[hit] = lab[hit]
+        tooth = target >= 0
+        if not tooth.any():
+            return L, rounds
+        blocked = (tooth[TT] & (TT < fid[:, None])).any(axis=1)
+        flip = tooth & ~blocked
+        L[flip] = target[flip]
+    return L, max_rounds
+
+
 def relabel_targets(V, F, L, g, bad):
     """Best neighbouring label of every chart in ``bad`` (chart ids), by area-weighted normal fidelity.
 
@@ -96,7 +134,7 @@ def cleanup(
     max_passes: int = 20,
     TT=None,
 ):
-    """Remove spikes, islands and charts with too few boundaries without increasing invalidity.
+    """Remove spikes, teeth, islands and charts with too few boundaries without increasing invalidity.
 
     Parameters
     ----------
@@ -136,6 +174,7 @@ def cleanup(
     for _ in range(max_passes):
         changed = False
         Ls, _ = unspike(F, L, TT)
+        Ls, _ = untooth(F, Ls, TT)
         if (Ls != L).any():
             s_new, g_new = invalidity_count(V, F, Ls, TT)
             if s_new <= score:

@@ -111,6 +111,41 @@ def selection(index, values):
     return B, c
 
 
+def sliding_selection(P, free, plane, normals):
+    """Parametrisation ``x = B z + c`` in which some points move freely, some in a plane, the rest not.
+
+    Parameters
+    ----------
+    P : (nX, 3) float64 current positions (the start: z0 reproduces P).
+    free : (nf,) int point ids moving in 3D (three variables each).
+    plane, normals : (np,) int and (np, 3) unit normals: points moving in the plane through them
+        orthogonal to the normal (two variables each, x = p + a t1 + b t2).
+
+    Returns
+    -------
+    B : (3 nX, nz) CSR; c : (3 nX,) float64; z0 : (nz,) float64.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    free = np.asarray(free, dtype=np.int64)
+    plane = np.asarray(plane, dtype=np.int64)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    nf, npl = len(free), len(plane)
+    k = np.arange(3)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(n, helper)
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+    t2 = np.cross(n, t1)
+    var = 3 * nf + 2 * np.arange(npl)[:, None] + np.arange(2)  # (np, 2)
+    rows = np.concatenate([(3 * free[:, None] + k).ravel(),
+                           np.repeat(3 * plane[:, None] + k, 2, axis=1).ravel()])  # (point, coord, tangent)
+    cols = np.concatenate([np.arange(3 * nf), np.broadcast_to(var[:, None, :], (npl, 3, 2)).ravel()])
+    vals = np.concatenate([np.ones(3 * nf), np.stack([t1, t2], axis=2).ravel()])
+    B = sp.csr_matrix((vals, (rows, cols)), shape=(P.size, 3 * nf + 2 * npl))
+    c = P.ravel().copy()
+    c[(3 * free[:, None] + k).ravel()] = 0.0
+    return B, c, np.concatenate([P[free].ravel(), np.zeros(2 * npl)])
+
+
 def chi(D, eps):
     """chi_eps(D) = (D + sqrt(eps^2 + D^2)) / 2, evaluated without cancellation for D < 0."""
     s = np.sqrt(eps * eps + D * D)

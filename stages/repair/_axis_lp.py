@@ -23,6 +23,7 @@ face only must not descend (rate >= 0: G does not show the new chart corners at 
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -33,6 +34,7 @@ from scipy.optimize import linprog
 from ..mesh import labels, union_find
 from ..mesh.errors import StageFailedError
 from ..mesh.simplices import face_normals
+from ._direction_field import wall_directions
 
 #: methods tried in order when HiGHS reports a numerical failure (status 4)
 _METHODS = ("highs-ds", "highs", "highs-ipm")
@@ -79,7 +81,7 @@ class SlackLP:
 
 
 def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: float = 1e-10,
-              min_fidelity: float = -0.5, min_agree: float = 0.5, edited=None) -> WallRows:
+              min_fidelity: float = -0.5, min_agree: float = 0.5, edited=None, aligned: bool = False) -> WallRows:
     """Rows of the monotone-wall inequality for every usable wall face of dimension ``d`` in G.
 
     A wall whose label is the closest axis of its normal in G or within 60 degrees of it (fidelity >=
@@ -104,7 +106,10 @@ def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: flo
     use = np.concatenate([use_a, use_r]).astype(np.int32)
     grad = scaled_gradients(G, F[use])
     u = np.zeros((len(use), 3))
-    u[:len(use_a), d] = 1.0
+    if aligned:  # upward directions that cross level chart boundaries at right angles (_direction_field)
+        u[:len(use_a)] = wall_directions(G, F, L, d)[use_a]
+    else:
+        u[:len(use_a), d] = 1.0
     u[len(use_a):] = label_directions(N[use_r], L[use_r], d)
     coef = np.einsum("rkc,rc->rk", grad, u)
     rhs = 2.0 * A[use] * beta * np.concatenate([pi[use_a], np.ones(len(use_r))])
@@ -165,7 +170,23 @@ def _rows_matrix(rows: WallRows, F, cls, k):
 
 
 def feasibility(G, F, L, d, **row_options) -> Solve:
-    """Pure feasibility LP of dimension d on merged horizontal-chart unknowns (status 0 or 2)."""
+    """Pure feasibility LP of dimension d on merged horizontal-chart unknowns (status 0 or 2).
+
+    An axis is feasible when the rows along the projected e_d or, failing those, the rows along the
+    boundary-aligned upward directions (:mod:`._direction_field`) have a solution: the first are
+    exact where G is a polycube, the second where G bends a level chart boundary along e_d (a chart
+    reaching into a dent as a tongue). Either solution is a fold-free height function of the labels.
+    """
+    sol = _feasibility(G, F, L, d, **row_options)
+    if sol.status == 2 and not row_options.get("aligned"):
+        aligned = _feasibility(G, F, L, d, **dict(row_options, aligned=True))
+        if aligned.status == 0:
+            return dataclasses.replace(aligned, seconds=sol.seconds + aligned.seconds)
+        return dataclasses.replace(sol, seconds=sol.seconds + aligned.seconds)
+    return sol
+
+
+def _feasibility(G, F, L, d, **row_options) -> Solve:
     rows = wall_rows(G, F, L, d, **row_options)
     k, cls = horizontal_classes(F, L, d, len(G))
     if len(rows.faces) == 0:

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from stages.mesh import adjacency, labels, shapes
-from stages.mesh.label_cleanup import cleanup, unspike
+from stages.mesh.label_cleanup import cleanup, unspike, untooth
+from stages.mesh.labeling_graph import charts
 from stages.mesh.simplices import face_normals
 from stages.mesh.validity import check_labeling, invalidity
 
@@ -81,3 +82,42 @@ def test_small_chart_relabelled_by_fidelity():
     L2[patch] = 2
     out, n = cleanup(V, F, L2)
     assert (out == L).all() and n == int(patch.sum())
+
+
+def teeth(F, L, TT):
+    """Faces whose three vertices all touch the chart of an edge neighbour of another axis (brute force)."""
+    _, f2c, _ = charts(F, L, TT)
+    touching = [set() for _ in range(int(F.max()) + 1)]
+    for f, tri in enumerate(F):
+        for v in tri:
+            touching[v].add(f2c[f])
+    out = []
+    for f, tri in enumerate(F):
+        for g in TT[f]:
+            if L[g] != L[f] and L[g] // 2 != L[f] // 2 and all(f2c[g] in touching[v] for v in tri):
+                out.append(f)
+                break
+    return out
+
+
+def test_untooth_flips_faces_lying_in_a_neighbouring_chart_plane():
+    # the dent of the bump box leaves a zig-zag +Z/-Y boundary with faces of one label whose three
+    # vertices all lie on the other chart (they would be degenerate in any polycube)
+    V, F = shapes.bump_box()
+    L0 = closest_labels(V, F)
+    TT, _ = adjacency.face_adjacency(F)
+    before = teeth(F, L0, TT)
+    assert before
+    L, rounds = untooth(F, L0, TT)
+    assert rounds >= 1 and teeth(F, L, TT) == []
+    changed = np.flatnonzero(L != L0)
+    assert 0 < len(changed) <= len(before)
+    assert set(L0[changed].tolist()) | set(L[changed].tolist()) <= {labels.NAMES.index("+Z"), labels.NAMES.index("-Y")}
+
+
+def test_untooth_keeps_a_clean_labelling():
+    V, F = shapes.l_block()
+    L0 = closest_labels(V, F)
+    TT, _ = adjacency.face_adjacency(F)
+    L, rounds = untooth(F, L0, TT)
+    assert rounds == 0 and np.array_equal(L, L0)

@@ -4,7 +4,9 @@ import pytest
 
 from stages.mesh import labels, shapes
 from stages.mesh.simplices import face_normals
-from stages.repair import _axis_lp, _surface
+from stages.mesh import adjacency
+from stages.mesh.label_cleanup import untooth
+from stages.repair import _axis_lp, _direction_field, _surface
 
 
 def setup(V, F, L=None):
@@ -139,3 +141,27 @@ def test_a_horizontal_face_labelled_as_a_wall_gets_a_strict_row():
     rows = _axis_lp.wall_rows(V, F, L, 2)
     assert rows.n_transition == 5 and set(top.tolist()) <= set(rows.faces.tolist())
     assert (rows.rhs[np.isin(rows.faces, top)] > 0).all()
+
+
+@pytest.mark.parametrize("shape", ["box", "l_block", "staircase"])
+def test_boundary_aligned_directions_are_the_axis_on_polycubes(shape):
+    # convex and concave level boundaries (box, L-block, staircase) all give the wall the upward e_d
+    V, F = getattr(shapes, shape)()
+    L = labels.closest(face_normals(V, F)[0])
+    for d in range(3):
+        u = _direction_field.wall_directions(V, F, L, d)
+        wall = labels.axis(L) != d
+        e = np.zeros(3)
+        e[d] = 1.0
+        assert np.allclose(u[wall], e, atol=1e-6) and np.allclose(u[~wall], 0.0)
+
+
+def test_a_tongue_into_a_dent_is_feasible_along_boundary_aligned_directions():  # T9 (the LP part)
+    # the -Y chart reaches into the dent with flanks along +y: rising along the projected e_y would make
+    # the +Z faces beside the flanks climb along a level boundary, so only the aligned rows admit Y
+    V, F = shapes.bump_box()
+    L = labels.closest(face_normals(V, F)[0])
+    L, _ = untooth(F, L, adjacency.face_adjacency(F)[0])
+    assert _axis_lp._feasibility(V, F, L, 1).status == 2
+    assert _axis_lp._feasibility(V, F, L, 1, aligned=True).status == 0
+    assert [_axis_lp.feasibility(V, F, L, d).status for d in range(3)] == [0, 0, 0]

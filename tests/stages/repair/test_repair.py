@@ -154,12 +154,6 @@ def test_thin_plate_opposite_labels_are_separated():  # T8
     assert r.metrics.infeasible_axes_after == []
 
 
-@pytest.mark.xfail(strict=True, raises=RepairInfeasibleError,
-                   reason="open: the -Y chart reaches into the dent as a tongue whose flanks run along +y; "
-                   "flattening it in Y conflicts with the per-face wall rows of the +Z faces beside it "
-                   "(their height must rise along +y in the input geometry), so Y and Z are infeasible in "
-                   "the LP although the boundary is monotone along X (no turning point is detected); the "
-                   "rows are stricter than a polycube map, which straightens such a boundary")
 def test_bump_box_stays_valid_and_feasible():  # T9 (the dent moves the +Z/-Y boundary off the edge)
     X, F = tets(*shapes.bump_box())
     L = closest(X, F)
@@ -167,6 +161,8 @@ def test_bump_box_stays_valid_and_feasible():  # T9 (the dent moves the +Z/-Y bo
     assert r.metrics.infeasible_axes_after == []
     assert r.metrics.labeling.valid and r.metrics.labeling.charts == 6
     assert r.metrics.labeling.turning_points <= check_labeling(X, F, L).turning_points
+    assert r.metrics.steps_inserted == 0  # the tongue is no conflict: the LP's boundary-aligned rows admit it
+    assert r.metrics.quick_polycube_flipped < 0.01 * len(F)
 
 
 def test_by_default_an_unfinished_repair_is_reported_not_raised(ring):
