@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import adjacency, labels
+from . import adjacency, labels, union_find
 from .labeling_graph import charts, labeling_graph
 from .simplices import face_normals, mean_edge_length
 from .validity import MIN_CHART_BOUNDARIES, strict_corner_ok
@@ -62,14 +62,14 @@ def unspike(F, L, TT, *, max_rounds=100):
 
 
 def untooth(F, L, TT, *, max_rounds=100):
-    """Give every tooth the label of the chart it sits on until none is left.
+    """Give every tooth the label of its edge neighbour in whose plane it lies, until none is left.
 
-    A tooth is a face all three of whose vertices touch one neighbouring chart (across one of its edges)
-    of another axis: that chart's plane holds the whole face, so no polycube realises its label (it
-    would be a degenerate wall; the repair LP's wall row of such a face has no solution). Such faces
-    are left by a jagged chart boundary whose triangles touch the chart on two edges' worth of vertices
-    but share only one edge with it, which :func:`unspike` does not see. Independent sets per round,
-    as in :func:`unspike`; every flip merges the face into a chart whose plane already holds it.
+    A tooth is a face labelled a whose three vertices all lie on one plane class of another axis b
+    (the vertices of the faces labelled ±b, merged across shared vertices) and that has an edge
+    neighbour in that class: every polycube puts the whole face in that plane, so its label cannot be
+    realised (the repair LP's wall row of such a face has no solution). A jagged chart boundary
+    leaves them, and :func:`unspike` does not see those with a single edge on the chart. The tooth
+    takes its neighbour's label; independent sets per round, as in :func:`unspike`.
 
     Returns
     -------
@@ -77,19 +77,22 @@ def untooth(F, L, TT, *, max_rounds=100):
     """
     L = np.asarray(L, dtype=np.int8).copy()
     nF = len(L)
+    nV = int(F.max()) + 1 if nF else 0
     fid = np.arange(nF)
     for rounds in range(max_rounds):
-        n_charts, f2c, _ = charts(F, L, TT)
-        touch = np.unique(F.astype(np.int64) * n_charts + f2c[:, None])  # (vertex, chart) incidences
         target = np.full(nF, -1, dtype=np.int16)
-        for k in range(3):
-            c = f2c[TT[:, k]]
-            lab = L[TT[:, k]]
-            cand = (lab != L) & (labels.axis(lab) != labels.axis(L)) & (target < 0)
-            keys = F.astype(np.int64) * n_charts + c[:, None]
-            pos = np.minimum(np.searchsorted(touch, keys), len(touch) - 1)
-            hit = cand & (touch[pos] == keys).all(axis=1)
-            target[hit] = lab[hit]
+        for b in range(3):
+            on = labels.axis(L) == b
+            tri = F[on]
+            _, cls = union_find.classes(nV, np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]]]))
+            touched = np.zeros(nV, dtype=bool)
+            touched[tri.ravel()] = True
+            c = cls[F]
+            inside = touched[F].all(axis=1) & (c[:, 0] == c[:, 1]) & (c[:, 1] == c[:, 2]) & ~on
+            for k in range(3):
+                g = TT[:, k]
+                hit = inside & (target < 0) & on[g] & (cls[F[g, 0]] == c[:, 0])
+                target[hit] = L[g[hit]]
         tooth = target >= 0
         if not tooth.any():
             return L, rounds

@@ -4,7 +4,6 @@ import pytest
 
 from stages.mesh import adjacency, labels, shapes
 from stages.mesh.label_cleanup import cleanup, unspike, untooth
-from stages.mesh.labeling_graph import charts
 from stages.mesh.simplices import face_normals
 from stages.mesh.validity import check_labeling, invalidity
 
@@ -85,24 +84,35 @@ def test_small_chart_relabelled_by_fidelity():
 
 
 def teeth(F, L, TT):
-    """Faces whose three vertices all touch the chart of an edge neighbour of another axis (brute force)."""
-    _, f2c, _ = charts(F, L, TT)
-    touching = [set() for _ in range(int(F.max()) + 1)]
-    for f, tri in enumerate(F):
-        for v in tri:
-            touching[v].add(f2c[f])
-    out = []
-    for f, tri in enumerate(F):
-        for g in TT[f]:
-            if L[g] != L[f] and L[g] // 2 != L[f] // 2 and all(f2c[g] in touching[v] for v in tri):
-                out.append(f)
-                break
-    return out
+    """Faces with an edge neighbour of another axis b whose plane class (faces of axis b merged across
+    shared vertices) holds all three of their vertices (brute force, one class walk per axis)."""
+    out = set()
+    for b in range(3):
+        on = L // 2 == b
+        parent = list(range(int(F.max()) + 1))
+
+        def find(v):
+            while parent[v] != v:
+                parent[v] = parent[parent[v]]
+                v = parent[v]
+            return v
+
+        for tri in F[on]:
+            for u, w in ((tri[0], tri[1]), (tri[1], tri[2])):
+                parent[find(u)] = find(w)
+        touched = set(F[on].ravel().tolist())
+        for f, tri in enumerate(F):
+            if on[f] or not all(v in touched for v in tri):
+                continue
+            roots = {find(v) for v in tri}
+            if len(roots) == 1 and any(on[g] and find(F[g, 0]) in roots for g in TT[f]):
+                out.add(f)
+    return sorted(out)
 
 
 def test_untooth_flips_faces_lying_in_a_neighbouring_chart_plane():
     # the dent of the bump box leaves a zig-zag +Z/-Y boundary with faces of one label whose three
-    # vertices all lie on the other chart (they would be degenerate in any polycube)
+    # vertices all lie on the other chart's plane (they would be degenerate in any polycube)
     V, F = shapes.bump_box()
     L0 = closest_labels(V, F)
     TT, _ = adjacency.face_adjacency(F)
