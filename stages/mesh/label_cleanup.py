@@ -44,7 +44,6 @@ def unspike(F, L, TT, *, max_rounds=100):
     """
     L = np.asarray(L, dtype=np.int8).copy()
     nF = len(L)
-    fid = np.arange(nF)
     for rounds in range(max_rounds):
         _, f2c, _ = charts(F, L, TT)
         nl, nc = L[TT], f2c[TT]  # (nF, 3) neighbour labels / charts
@@ -52,12 +51,8 @@ def unspike(F, L, TT, *, max_rounds=100):
         for a, b in ((0, 1), (1, 2), (0, 2)):
             hit = (nl[:, a] == nl[:, b]) & (nc[:, a] == nc[:, b]) & (nl[:, a] != L) & (target < 0)
             target[hit] = nl[hit, a]
-        spike = target >= 0
-        if not spike.any():
+        if not _flip_independent(L, target, TT):
             return L, rounds
-        blocked = (spike[TT] & (TT < fid[:, None])).any(axis=1)
-        flip = spike & ~blocked
-        L[flip] = target[flip]
     return L, max_rounds
 
 
@@ -78,7 +73,6 @@ def untooth(F, L, TT, *, max_rounds=100):
     L = np.asarray(L, dtype=np.int8).copy()
     nF = len(L)
     nV = int(F.max()) + 1 if nF else 0
-    fid = np.arange(nF)
     for rounds in range(max_rounds):
         target = np.full(nF, -1, dtype=np.int16)
         for b in range(3):
@@ -93,13 +87,21 @@ def untooth(F, L, TT, *, max_rounds=100):
                 g = TT[:, k]
                 hit = inside & (target < 0) & on[g] & (cls[F[g, 0]] == c[:, 0])
                 target[hit] = L[g[hit]]
-        tooth = target >= 0
-        if not tooth.any():
+        if not _flip_independent(L, target, TT):
             return L, rounds
-        blocked = (tooth[TT] & (TT < fid[:, None])).any(axis=1)
-        flip = tooth & ~blocked
-        L[flip] = target[flip]
     return L, max_rounds
+
+
+def _flip_independent(L, target, TT):
+    """Set L to ``target`` (-1: keep) on the marked faces with no marked edge neighbour of smaller id, in
+    place, so the result does not depend on a visiting order; False when nothing is marked."""
+    marked = target >= 0
+    if not marked.any():
+        return False
+    blocked = (marked[TT] & (TT < np.arange(len(L))[:, None])).any(axis=1)
+    flip = marked & ~blocked
+    L[flip] = target[flip]
+    return True
 
 
 def relabel_targets(V, F, L, g, bad):

@@ -11,8 +11,10 @@ reference geometry G). Two problems are built from the same wall rows:
   of weight W * length; the optimum says where the height *must* jump (the step-placement LP of
   Sokolov-Ray §7). Infeasible iff the weighted slack exceeds tau.
 
-Both are skipped when h = G[:, d] already solves them (:func:`identity_heights`: the classes are flat in G,
-as in every fast polycube), and :func:`region_slack_lp` solves the slack LP on a sub-surface only.
+An axis counts as feasible when the rows along the projected e_d or along boundary-aligned upward
+directions (:mod:`._direction_field`) admit heights (:func:`feasibility`). Both problems are skipped
+when h = G[:, d] already solves them (:func:`identity_heights`: the classes are flat in G, as in every
+fast polycube), and :func:`region_slack_lp` solves the slack LP on a sub-surface only.
 
 Wall rows are ``2A_t grad_t h . e_d >= 2A_t beta |P_t e_d|^2``; multiplying by 2A_t makes the
 coefficients ``(n_t x (p_{k+2} - p_{k+1}))_d``, O(edge length), which keeps HiGHS stable on
@@ -92,6 +94,8 @@ def wall_rows(G, F, L, d, *, eta: float = 0.05, beta: float = 1.0, area_rel: flo
     in G, or whose normal is nearly opposite to their label (fidelity <= ``min_fidelity``), get no row.
     ``edited`` (nF,) bool marks the faces relabelled by the repair: closest-axis walls sharing a vertex
     with one of them only must not descend (G does not show the chart corners of a new band's ends).
+    ``aligned`` replaces the projected e_d of those walls by the boundary-aligned upward directions of
+    :func:`._direction_field.wall_directions` (same length, so the same rate).
     """
     N, A = face_normals(G, F)
     wall = labels.axis(L) != d
@@ -175,7 +179,9 @@ def feasibility(G, F, L, d, **row_options) -> Solve:
     An axis is feasible when the rows along the projected e_d or, failing those, the rows along the
     boundary-aligned upward directions (:mod:`._direction_field`) have a solution: the first are
     exact where G is a polycube, the second where G bends a level chart boundary along e_d (a chart
-    reaching into a dent as a tongue). Either solution is a fold-free height function of the labels.
+    reaching into a dent as a tongue). Both are per-face approximations of the polycube's height
+    function; the slack LP (step placement) keeps the projected rows, whose walls alone are always
+    solvable (h = G_d), so it only runs on axes that both row sets reject.
     """
     sol = _feasibility(G, F, L, d, **row_options)
     if sol.status == 2 and not row_options.get("aligned"):
