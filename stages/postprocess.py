@@ -31,7 +31,7 @@ from .mesh import hexmesh
 from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
 from .mesh.simplices import face_normals
 
-VERSION = 3
+VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,8 @@ def postprocess(
     smoothing_iterations: int = 10,
     smoothing_step: float = 0.5,
     untangle: bool = True,
-    untangle_rounds: int = 4,
-    untangle_iterations: int = 200,
+    untangle_rounds: int = 30,
+    untangle_iterations: int = 300,
     slide_rings: int = 3,
     project: bool = True,
     feature_angle_deg: float = 35.0,
@@ -111,7 +111,10 @@ def postprocess(
     untangle : bool
         Run the elliptic untangler (boundary fixed); its result is kept only if it is better.
     untangle_rounds, untangle_iterations : int
-        Epsilon rounds and L-BFGS iterations per round of the untangler.
+        Upper bounds on the epsilon rounds and L-BFGS iterations per round of the untangler. A mesh
+        without inverted hexes converges in a few rounds; a tangled one may need many (the kitten's
+        raw mesh: 13 inverted hexes left after 4 rounds, none after 30), and a run that stops making
+        progress ends after 8 stalled rounds (:func:`stages.mesh.untangle.untangle`, ``patience``).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them may slide in their tangent planes while
