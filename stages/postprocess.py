@@ -144,7 +144,8 @@ def postprocess(
         raise ValueError(f"padding must be one of {{'auto', 'on', 'off'}}, got {padding!r}.")
     sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
     n_slid = 0
-    if untangle and slide_rings > 0 and sj_in <= 0:
+    released = bool(untangle and slide_rings > 0 and sj_in <= 0)
+    if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
         P, n_slid = _release_boundary_folds(P, H, slide_rings, untangle_rounds, untangle_iterations)
     cos_feat = np.cos(np.radians(feature_angle_deg))
     feat_E = _input_feature_edges(X, F, cos_feat)
@@ -153,7 +154,9 @@ def postprocess(
                    project=project, cos_feat=cos_feat, feat_E=feat_E)
     candidates = []
     if padding in ("auto", "off"):
-        candidates.append(_finish(P, H, X, F, 0, **options))
+        unpadded = _finish(P, H, X, F, 0, **dict(options, untangle=untangle and not released))
+        unpadded["untangled"] |= released
+        candidates.append(unpadded)
     if padding in ("auto", "on"):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
         candidates.append(_finish(Pp, Hp, X, F, n_pad, **options))

@@ -137,9 +137,10 @@ def cleanup(
     min_chart_area_rel: float = 4.0,
     min_chart_boundaries: int = 4,
     max_passes: int = 20,
+    teeth: bool = False,
     TT=None,
 ):
-    """Remove spikes, teeth, islands and charts with too few boundaries without increasing invalidity.
+    """Remove spikes, islands, charts with too few boundaries (and teeth) without increasing invalidity.
 
     Parameters
     ----------
@@ -154,6 +155,10 @@ def cleanup(
         Charts with fewer boundaries are relabelled (V1).
     max_passes : int
         Bound on the outer passes (each pass: unspike, then relabel an independent set of bad charts).
+    teeth : bool
+        Also flip teeth (:func:`untooth`) with the spikes. The repair does, for its LPs; the label
+        stage does not: the polycube stage splits a tooth's tets, and on hexme_i03o_m3 the labels
+        with their teeth flipped fold 47 tets where the unflipped ones deform cleanly.
     TT : (nF, 3) int32, optional
         Face adjacency of F.
 
@@ -179,7 +184,8 @@ def cleanup(
     for _ in range(max_passes):
         changed = False
         Ls, _ = unspike(F, L, TT)
-        Ls, _ = untooth(F, Ls, TT)
+        if teeth:
+            Ls, _ = untooth(F, Ls, TT)
         if (Ls != L).any():
             s_new, g_new = invalidity_count(V, F, Ls, TT)
             if s_new <= score:

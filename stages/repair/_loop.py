@@ -99,7 +99,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
     last_slack = np.inf
     for rnd in range(opt.max_rounds):
         if opt.cleanup:
-            Lc, _ = cleanup(Y, F, out.L, TT=TT)
+            Lc, _ = cleanup(Y, F, out.L, teeth=True, TT=TT)
             if out.steps:  # a narrow step band looks like an island to the cleanup: the steps stay
                 on = np.concatenate([f for _, f, _ in out.steps])
                 Lc[on] = out.L[on]

@@ -131,3 +131,11 @@ def test_untooth_keeps_a_clean_labelling():
     TT, _ = adjacency.face_adjacency(F)
     L, rounds = untooth(F, L0, TT)
     assert rounds == 0 and np.array_equal(L, L0)
+
+
+def test_cleanup_with_teeth_leaves_none():  # the repair's cleanup (the label stage's keeps them)
+    V, F = shapes.bump_box()
+    L0 = closest_labels(V, F)
+    TT, _ = adjacency.face_adjacency(F)
+    L, n = cleanup(V, F, L0, teeth=True, TT=TT)
+    assert n > 0 and teeth(F, L, TT) == []
