@@ -22,7 +22,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 3
+VERSION = 4
 
 #: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
 #: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only
@@ -93,7 +93,8 @@ def polycube(X, T, F, L, Y, L_input=None, *, iterations: int = 10, split_tied: b
     refine_retries : int, times the whole solve is repeated after splitting the interior edges of the
         tets still inverted (and the chart-interior edges of the faces still flipped) when untangling
         leaves a few (at most ``RETRY_MAX_FOLDS``): the midpoints are free vertices, which is often all a tet wedged against a
-        polycube edge needs (a closest-labelled sphere: 2 inverted tets, none after one retry).
+        polycube edge needs (a closest-labelled sphere: 2 inverted tets, none after one retry). The
+        retries stop at the first one that does not lower the number of folds.
     fall_back_to_input_labels : bool, when ``L`` cannot be realised and ``L_input`` differs, deform with
         ``L_input`` and return that polycube if it has no fold (metric ``used_input_labels``): the
         repair's LPs are necessary conditions only, and a repaired labelling that the deformation
@@ -167,9 +168,12 @@ def _with_retries(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, m
                             untangle_iterations, untangle_theta, untangle_rings)
         except UntangleError as err:
             folds = err.n_inverted + err.n_flipped
-            if best is None or folds < best[0]:
+            improved = best is None or folds < best[0]
+            if improved:
                 best = (folds, err, attempt)
-            if (attempt == refine_retries or not untangle or getattr(err, "mesh", None) is None
+            # a retry that did not lower the folds is not repeated (on the bunny both retries ended
+            # worse than the first attempt, at the price of a full solve each)
+            if (not improved or attempt == refine_retries or not untangle or getattr(err, "mesh", None) is None
                     or folds > RETRY_MAX_FOLDS):
                 break
             X, T, F, L, Y = _split_around(*err.mesh, err.bad_tets, err.flipped_faces)
