@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import adjacency, labels, union_find
+from . import adjacency, labels
 from .labeling_graph import charts, labeling_graph
+from .refine import plane_classes
 from .simplices import face_normals, mean_edge_length
 from .validity import MIN_CHART_BOUNDARIES, strict_corner_ok
 
@@ -77,12 +78,9 @@ def untooth(F, L, TT, *, max_rounds=100):
         target = np.full(nF, -1, dtype=np.int16)
         for b in range(3):
             on = labels.axis(L) == b
-            tri = F[on]
-            _, cls = union_find.classes(nV, np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]]]))
-            touched = np.zeros(nV, dtype=bool)
-            touched[tri.ravel()] = True
+            cls = plane_classes(nV, F, L, b)  # -1 off the axis-b faces
             c = cls[F]
-            inside = touched[F].all(axis=1) & (c[:, 0] == c[:, 1]) & (c[:, 1] == c[:, 2]) & ~on
+            inside = (c[:, 0] >= 0) & (c[:, 0] == c[:, 1]) & (c[:, 1] == c[:, 2]) & ~on
             for k in range(3):
                 g = TT[:, k]
                 hit = inside & (target < 0) & on[g] & (cls[F[g, 0]] == c[:, 0])

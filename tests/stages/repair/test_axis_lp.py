@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from stages.mesh import labels, shapes
+from stages.mesh import adjacency, labels, shapes
 from stages.mesh.simplices import face_normals
-from stages.mesh import adjacency
 from stages.mesh.label_cleanup import untooth
 from stages.repair import _axis_lp, _direction_field, _surface
 
