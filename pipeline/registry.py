@@ -68,7 +68,7 @@ ALL_STAGES = (
            "point_bary": "voxelize.point_bary", "H": "voxelize.H"}),
     Stage("postprocess", "stages.postprocess", "postprocess",
           {"P": "mapback.P", "H": "mapback.H", "X": "input.V", "F": "input.F"},
-          {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0)}),
+          {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0), "slide_pull": (0.0, None)}),
 )
 
 

@@ -1,8 +1,8 @@
 """Post-processing of a hex mesh (P, H) against the input surface (X, F): padding, smoothing, untangling, quality (algorithm.md §2.6).
 
 0. Folds at the surface: when hexes stay inverted with the boundary fixed, the boundary points near
-   them slide in their tangent planes during one more untangling (the map folds there; no interior
-   move undoes it), before padding.
+   them slide along the input surface (short tangent-plane slides, each projected back onto the input;
+   stages/fold_release.py): the map folds there and no interior move undoes it. Before padding.
 1. Padding: one pillow layer under the boundary (stages/mesh/hexmesh.pillow, mitred inward offset).
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
@@ -25,13 +25,14 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import adjacency, checks
+from .fold_release import release_boundary_folds
+from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
-from .mesh import hexmesh
 from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
 from .mesh.simplices import face_normals
+from .mesh.untangle import untangle_hexes
 
-VERSION = 4
+VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,7 @@ def postprocess(
     untangle_rounds: int = 30,
     untangle_iterations: int = 300,
     slide_rings: int = 3,
+    slide_pull: float = 10.0,
     project: bool = True,
     feature_angle_deg: float = 35.0,
     allow_inverted: bool = False,
@@ -117,8 +119,14 @@ def postprocess(
         progress ends after 8 stalled rounds (:func:`stages.mesh.untangle.untangle`, ``patience``).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
-        boundary points within this many hex rings of them may slide in their tangent planes while
-        the mesh is untangled once more, before padding and smoothing (0 disables).
+        boundary points within this many hex rings of them slide along the input surface while the
+        mesh is untangled again, before padding and smoothing (0 disables;
+        :func:`stages.fold_release.release_boundary_folds`).
+    slide_pull : float
+        Pull of the sliding points towards where they started (0 = free slide). A free slide can
+        retract the boundary from protrusions, uncovering input surface: Hausdorff 5.7 % of the bbox
+        diagonal on the kitten (2.5 % with the default pull), 7.6 % on hexme_i03o_m3 (2.3 %), at the
+        price of a lower minimum scaled Jacobian on some models.
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
@@ -145,10 +153,11 @@ def postprocess(
     sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
     n_slid = 0
     released = bool(untangle and slide_rings > 0 and sj_in <= 0)
-    if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
-        P, n_slid = _release_boundary_folds(P, H, slide_rings, untangle_rounds, untangle_iterations)
     cos_feat = np.cos(np.radians(feature_angle_deg))
     feat_E = _input_feature_edges(X, F, cos_feat)
+    if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
+        P, n_slid = release_boundary_folds(P, H, X, F, feat_E, rings=slide_rings, rounds=untangle_rounds,
+                                           iterations=untangle_iterations, proximal=slide_pull)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    project=project, cos_feat=cos_feat, feat_E=feat_E)
@@ -194,7 +203,8 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     on_surface[Q.ravel()] = True
     untangled = False
     if untangle and len(H):
-        P, sj, untangled = _untangle(P, H, sj, on_surface, untangle_rounds, untangle_iterations)
+        P, sj, untangled = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
+                                          iterations=untangle_iterations)
     kind, curve_graph = _classify_boundary(P, Q, X, feat_E, cos_feat)
     done = 0
     if smoothing:
@@ -210,58 +220,6 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
         hausdorff_rel=float(haus),
     )
     return dict(P=P, H=H, sj=sj, quality=quality, n_pad=n_pad, done=done, untangled=untangled, kind=kind)
-
-
-def _untangle(P, H, sj, fixed, rounds, iterations):
-    """Elliptic optimisation of the interior points; returns (P, sj, kept)."""
-    from .mesh import untangle as ut
-
-    edge = float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
-    Tc, G, w = ut.hex_corner_tets(H, edge=edge)
-    index = np.full((len(P), 3), -1, dtype=np.int64)
-    free = np.flatnonzero(~fixed)
-    if free.size == 0:
-        return P, sj, False
-    index[free] = np.arange(3 * free.size).reshape(-1, 3)
-    B, c = ut.selection(index, P)
-    out = ut.untangle(Tc, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations)
-    sj_new = scaled_jacobian(out.X, H)
-    better = (np.sum(sj_new <= 0) <= np.sum(sj <= 0)) and sj_new.min() >= sj.min()
-    if better:
-        return np.ascontiguousarray(out.X), sj_new, True
-    return P, sj, False
-
-
-def _release_boundary_folds(P, H, rings, rounds, iterations):
-    """Untangle with the boundary fixed, then, if hexes stay inverted, once more with the boundary points
-    near them sliding in their tangent planes (two variables each, x = p + a t1 + b t2). Inverted hexes at
-    the surface are folds of the map there that no interior move undoes; the later smoothing projects
-    the slid points back onto the input. Returns (P, number of slid points); the result is kept only
-    with fewer inverted hexes."""
-    from .mesh import untangle as ut
-
-    sj = scaled_jacobian(P, H)
-    Q, _ = hexmesh.boundary_quads(H)
-    on_surface = np.zeros(len(P), dtype=bool)
-    on_surface[Q.ravel()] = True
-    P1, sj1, _ = _untangle(P, H, sj, on_surface, rounds, iterations)
-    bad = sj1 <= 0
-    if not bad.any():
-        return P1, 0
-    near = np.zeros(len(P), dtype=bool)
-    near[H[bad].ravel()] = True
-    for _ in range(rings):
-        near[H[near[H].any(axis=1)].ravel()] = True
-    slide = np.flatnonzero(on_surface & near)
-    B, c, z0 = ut.sliding_selection(P1, np.flatnonzero(~on_surface), slide,
-                                    hexmesh.point_normals(P1, Q, len(P))[slide])
-    edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
-    Tc, G, w = ut.hex_corner_tets(H, edge=edge)
-    out = ut.untangle(Tc, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations)
-    sj2 = scaled_jacobian(out.X, H)
-    if np.sum(sj2 <= 0) < np.sum(bad):
-        return np.ascontiguousarray(out.X), len(slide)
-    return P1, 0
 
 
 def _input_feature_edges(X, F, cos_feat):

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .hex_quality import scaled_jacobian
+
 #: the 8 corner tets of a VTK-ordered hex: (corner, neighbour along u, along v, along w), positive for a
 #: positively oriented hex; with the unit-cube reference each has the identity as reference frame
 HEX_CORNERS = np.array(
@@ -88,6 +90,35 @@ def hex_corner_tets(H, *, edge: float = 1.0):
     g = np.vstack([-np.ones((1, 3)), np.eye(3)]) / edge  # corner frame = edge * I
     G = np.broadcast_to(g, (len(T), 4, 3)).copy()
     return T, G, np.full(len(T), edge**3 / 8.0)
+
+
+def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
+    """Untangle the points of the hex mesh (P, H) not ``fixed`` (corner tets, unit-cube reference).
+
+    Parameters
+    ----------
+    P : (nP, 3) float64; H : (nH, 8) int32 VTK hexes; sj : (nH,) float64 their scaled Jacobians.
+    fixed : (nP,) bool points that do not move (the boundary).
+    rounds, iterations : int, eps rounds and L-BFGS iterations per round of :func:`untangle`.
+
+    Returns
+    -------
+    P : (nP, 3) float64; sj : (nH,) float64; kept : bool. The result is kept only when it has no more
+    inverted hexes and a minimum scaled Jacobian at least as high, else the input comes back.
+    """
+    free = np.flatnonzero(~np.asarray(fixed, dtype=bool))
+    if free.size == 0:
+        return P, sj, False
+    edge = float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
+    T, G, w = hex_corner_tets(H, edge=edge)
+    index = np.full((len(P), 3), -1, dtype=np.int64)
+    index[free] = np.arange(3 * free.size).reshape(-1, 3)
+    B, c = selection(index, P)
+    out = untangle(T, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations)
+    sj_new = scaled_jacobian(out.X, H)
+    if np.sum(sj_new <= 0) <= np.sum(sj <= 0) and sj_new.min() >= sj.min():
+        return np.ascontiguousarray(out.X), sj_new, True
+    return P, sj, False
 
 
 def selection(index, values):
@@ -272,7 +303,8 @@ def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
 
 
 def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
-             normalize: bool = True, tol_static: float = 1e-5, patience: int = 8) -> UntangleOutcome:
+             normalize: bool = True, tol_static: float = 1e-5, patience: int = 8,
+             prox=None, prox_center=None) -> UntangleOutcome:
     """Minimise the foldover-free elliptic energy over ``z`` with ``x = B z + c`` (L-BFGS, eps rounds).
 
     Parameters
@@ -292,6 +324,10 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     patience : int
         Stop after this many consecutive rounds in which inversions remain and neither their count fell
         nor the minimum determinant rose by 1 % (a stalled run only burns time; 0 disables).
+    prox, prox_center : (nz,) float64, optional
+        Weights and centre (default ``z0``) of a proximal term ``sum prox (z - prox_center)^2 / 2``
+        added to the energy: it bounds how far the variables move (surface points sliding in tangent
+        planes stay near the surface and near where they started).
 
     Returns
     -------
@@ -336,9 +372,16 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     Mt = M.T.tocsr()
     m = K @ c
 
+    z_start = z.copy() if prox_center is None else np.asarray(prox_center, dtype=np.float64)
+    prox = None if prox is None else np.asarray(prox, dtype=np.float64)
+
     def fun(zz, eps):
         E, dJ, _ = _energy((M @ zz + m).reshape(3, 3, nT), w, eps, theta)
-        return E, Mt @ dJ.ravel()
+        g = Mt @ dJ.ravel()
+        if prox is not None:
+            dz = zz - z_start
+            E, g = E + 0.5 * float(np.dot(prox, dz * dz)), g + prox * dz
+        return E, g
 
     det = determinants(B @ z + c, T, G)
     eps = float(np.sqrt(1e-12 + 0.04 * min(det.min(), 0.0) ** 2))

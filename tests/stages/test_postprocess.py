@@ -8,6 +8,7 @@ from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
+from stages.fold_release import release_boundary_folds
 from stages.postprocess import postprocess
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
@@ -125,9 +126,7 @@ def test_inputs_are_not_mutated(curved):
 def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     """A top-surface point pushed tangentially past its neighbour folds two boundary hexes. No interior
     move undoes that (the untangler keeps the boundary fixed), so before padding the boundary points
-    near the fold slide in their tangent planes; the smoothing then puts them back on the input."""
-    from stages.postprocess import _release_boundary_folds
-
+    near the fold slide along the input surface."""
     m, X, F = box
     P = m.P.copy()
     top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & (P[:, 0] > 0.1) & (P[:, 0] < 0.9)
@@ -135,7 +134,7 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     v = top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))]
     P[v, 0] += 0.3  # 1.5 cells along +x, in the top plane
     assert (scaled_jacobian(P, m.H) <= 0).sum() >= 2
-    P1, n_slid = _release_boundary_folds(P, m.H, 3, 4, 200)
+    P1, n_slid = release_boundary_folds(P, m.H, X, F, rounds=4, iterations=200)
     assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
     assert np.abs(P1[v, 2] - P[v, 2]) < 1e-9  # slid in the (flat) top plane
     p = postprocess(P, m.H, X, F, padding="off")
@@ -144,3 +143,46 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     assert postprocess(P, m.H, X, F, padding="off", smoothing=False).metrics.hex.inverted == 0
     with pytest.raises(StageFailedError, match="remain inverted"):  # the fixed-boundary untangler alone
         postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0)
+
+
+def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
+    """The same fold on the ball-like mesh: the slid points end on the curved input (they are projected
+    back), and the pull towards their start keeps the slide short (a free one leaves the surface)."""
+    import igl
+
+    m, X, F = curved
+    P = m.P.copy()
+    Q, _ = hexmesh.boundary_quads(m.H)
+    on = np.unique(Q)
+    top = on[P[on, 2] > P[on, 2].max() - 0.05]
+    v = top[np.argmin(np.linalg.norm(P[top, :2] - P[top, :2].mean(axis=0), axis=1))]
+    h = float(np.mean(np.linalg.norm(P[m.H[:, 1]] - P[m.H[:, 0]], axis=1)))
+    P[v, 0] += 1.5 * h
+    P[v] = igl.point_mesh_squared_distance(P[v:v + 1], X, F.astype(np.int64))[2][0]  # still on the input
+    assert (scaled_jacobian(P, m.H) <= 0).sum() >= 2
+    P1, n_slid = release_boundary_folds(P, m.H, X, F)
+    assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
+    diag = np.linalg.norm(X.max(axis=0) - X.min(axis=0))
+    off = np.sqrt(igl.point_mesh_squared_distance(P1[on], X, F.astype(np.int64))[0])
+    assert off.max() < 1e-9 * diag  # every boundary point on the input surface
+    moved = np.linalg.norm(P1[on] - P[on], axis=1)
+    assert moved.max() < 2.0 * h  # the pushed point goes back about 1.5 cells, nothing moves further
+    free = release_boundary_folds(P, m.H, X, F, proximal=0.0)[0]
+    assert (scaled_jacobian(free, m.H) > 0).all()
+
+
+def test_a_proximal_term_holds_the_variables_near_its_centre():
+    from stages.mesh import untangle as ut
+
+    H = np.arange(8, dtype=np.int32)[None]
+    cube = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    T, G, w = ut.hex_corner_tets(H)
+    P = cube.copy()
+    P[6] = [0.4, 0.4, 0.4]  # corner 6 pushed inside: the hex folds there
+    index = np.full((8, 3), -1)
+    index[6] = [0, 1, 2]
+    B, c = ut.selection(index, P)
+    free = ut.untangle(T, G, w, B, c, P[6])
+    assert free.n_inverted == 0
+    held = ut.untangle(T, G, w, B, c, P[6], prox=np.full(3, 1e6), prox_center=np.array([0.4, 0.4, 0.4]))
+    assert np.abs(held.z - 0.4).max() < 0.05 < np.abs(free.z - 0.4).max()

@@ -1,0 +1,150 @@
+"""Release of hex folds at the surface (postprocess step 0; algorithm.md §2.6).
+
+Hexes that stay inverted when the interior points are untangled with the boundary fixed are folds of
+the polycube map at the surface: no interior move undoes them, the boundary points near them must move
+along the surface. They slide in the tangent planes of the input surface at their closest points (two
+variables each) while the interior around them is untangled, with a proximal term that pulls them
+towards where they started, and are then projected back onto the input; while folds remain, the slide
+is repeated from the projected points with the region grown around the new folds.
+
+Why the proximal term: a free slide pulls the boundary back from protrusions, uncovering input surface
+(kitten ear: the symmetric Hausdorff distance went from 2.2 % of the bbox diagonal in the raw hex mesh
+to 5.7 % after one free slide; with the pull, 2.5 %). Why the projection: a slide in a tangent plane
+leaves a curved surface.
+
+The result is the slid state with the fewest folds, with every slid point projected whose projection
+inverts no hex and leaves none below a quality floor.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh import hexmesh
+from .mesh import untangle as ut
+from .mesh.hex_quality import scaled_jacobian
+from .mesh.simplices import face_normals
+
+
+def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
+                           iterations: int = 300, slides: int = 4, proximal: float = 10.0):
+    """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
+
+    Parameters
+    ----------
+    P : (nP, 3) float64 hex points; H : (nH, 8) int32 VTK hexes.
+    X, F : the input surface (F indexes X), onto which slid points are projected.
+    feature_edges : (k, 2) int, optional, sharp edges of the input: points on them are projected onto
+        them (not onto a face next to them), points at their corners (ends, junctions) do not slide.
+    rings : int, hex rings around the inverted hexes whose boundary points slide.
+    rounds, iterations : int, eps rounds and L-BFGS iterations of every untangling.
+    slides : int, slide-and-project passes at most.
+    proximal : float, weight of the pull of slid points towards their start (per point: its corner-tet
+        volume / edge^2); 0 lets them go as far as the untangler takes them.
+
+    Returns
+    -------
+    P : (nP, 3) float64; n_slid : int, boundary points that moved (0 when the boundary stayed fixed).
+    The slid result is kept only when it has fewer inverted hexes than the fixed-boundary one.
+    """
+    import igl
+
+    Q, _ = hexmesh.boundary_quads(H)
+    on_surface = np.zeros(len(P), dtype=bool)
+    on_surface[Q.ravel()] = True
+    P1, sj1, _ = ut.untangle_hexes(P, H, scaled_jacobian(P, H), on_surface, rounds=rounds, iterations=iterations)
+    n_bad = int(np.sum(sj1 <= 0))
+    if n_bad == 0:
+        return P1, 0
+    F64 = np.asarray(F, dtype=np.int64)
+    E64 = np.zeros((0, 2), np.int64) if feature_edges is None else np.asarray(feature_edges, dtype=np.int64)
+    N, _ = face_normals(X, F)
+    edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
+    kind = np.zeros(len(P), dtype=np.int8)
+    kind[on_surface] = _feature_kind(P1[on_surface], X, E64, 0.25 * edge)
+    folded = sj1 <= 0
+    best, best_bad, Pk = None, n_bad, P1
+
+    def project(Z, ids):
+        out = Z[ids].copy()
+        for k, elements in ((0, F64), (1, E64)):
+            at = kind[ids] == k
+            if at.any():
+                out[at] = igl.point_mesh_squared_distance(Z[ids[at]], X, elements)[2]
+        return out
+
+    for _ in range(slides):
+        # only the neighbourhood of the folds moves: its surface points slide, its interior points follow
+        slide = on_surface & (kind < 2) & _near(H, folded, rings)
+        ids = np.flatnonzero(slide)
+        interior = np.flatnonzero(~on_surface & _near(H, folded, rings + 2))
+        moving = slide.copy()
+        moving[interior] = True
+        T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
+        point_weight = np.bincount(T.ravel(), weights=np.repeat(w / 4.0, 4), minlength=len(P))
+        _, face, _ = igl.point_mesh_squared_distance(Pk[ids], X, F64)
+        B, c, z0 = ut.sliding_selection(Pk, interior, ids, N[face])
+        prox = np.zeros(len(z0))
+        prox[3 * len(interior):] = proximal * np.repeat(point_weight[ids], 2) / edge**2
+        # centred on the start P1 (its offset in the current tangent planes): the total slide is bounded
+        center = z0 + B.T @ (P1.ravel() - B @ z0 - c)
+        center[:3 * len(interior)] = z0[:3 * len(interior)]
+        slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
+                           prox_center=center).X
+        n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))
+        if n_slid_bad <= best_bad:  # ties: the later slide, closer to the surface
+            best, best_bad, best_slide = slid, n_slid_bad, ids
+        if n_slid_bad == 0:
+            break
+        Pk = slid.copy()  # the next slide starts on the surface, around the folds left there
+        Pk[ids] = project(slid, ids)
+        folded |= scaled_jacobian(Pk, H) <= 0
+    if best is None or best_bad >= n_bad:
+        return P1, 0
+    return _project_where_valid(best, H, best_slide, project(best, best_slide)), len(best_slide)
+
+
+def _near(H, bad, rings):
+    """(nP,) bool points of the hexes ``bad`` and of ``rings`` hex rings around them."""
+    near = np.zeros(int(H.max()) + 1, dtype=bool)
+    near[H[bad].ravel()] = True
+    for _ in range(rings):
+        near[H[near[H].any(axis=1)].ravel()] = True
+    return near
+
+
+def _feature_kind(points, X, E, tol):
+    """(n,) int8 for points on the input: 0 on a face, 1 within ``tol`` of a feature edge of ``E``, 2 within
+    ``tol`` of a feature corner (a vertex with other than two feature edges)."""
+    import igl
+    from scipy.spatial import cKDTree
+
+    kind = np.zeros(len(points), dtype=np.int8)
+    if len(E) == 0 or len(points) == 0:
+        return kind
+    d2 = igl.point_mesh_squared_distance(points, X, E)[0]
+    kind[d2 < tol * tol] = 1
+    degree = np.bincount(E.ravel(), minlength=len(X))
+    corners = np.flatnonzero((degree > 0) & (degree != 2))
+    if len(corners):
+        kind[cKDTree(X[corners]).query(points)[0] < tol] = 2
+    return kind
+
+
+def _project_where_valid(P, H, ids, target, *, floor: float = 0.2, max_passes: int = 20):
+    """Move the points ``ids`` of P to ``target`` (their projections), except the points of hexes the move
+    would invert or leave with a scaled Jacobian lower than before and below ``floor`` (a projection that
+    flattens a hex costs more than the distance it removes: the smoothing projects again, monotonely)."""
+    sj0 = scaled_jacobian(P, H)
+    move = np.ones(len(ids), dtype=bool)
+    position = np.full(len(P), -1)
+    position[ids] = np.arange(len(ids))
+    for _ in range(max_passes):
+        Q = P.copy()
+        Q[ids[move]] = target[move]
+        sj = scaled_jacobian(Q, H)
+        harmed = (sj < sj0) & ((sj <= 0) | (sj < floor))
+        if not harmed.any():
+            return Q
+        at = position[np.unique(H[harmed])]
+        move[at[at >= 0]] = False
+    return P
