@@ -34,7 +34,7 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     P : (nP, 3) float64 hex points; H : (nH, 8) int32 VTK hexes.
     X, F : the input surface (F indexes X), onto which slid points are projected.
     feature_edges : (k, 2) int, optional, sharp edges of the input: points on them are projected onto
-        them (not onto a face next to them), points at their corners (ends, junctions) do not slide.
+        them (not onto a face next to them), points at their corners (ends, junctions) back onto the corner.
     rings : int, hex rings around the inverted hexes whose boundary points slide.
     rounds, iterations : int, eps rounds and L-BFGS iterations of every untangling.
     slides : int, slide-and-project passes at most.
@@ -60,7 +60,9 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     N, _ = face_normals(X, F)
     edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
     kind = np.zeros(len(P), dtype=np.int8)
-    kind[on_surface] = _feature_kind(P1[on_surface], X, E64, 0.25 * edge)
+    kind[on_surface], corner_of = _feature_kind(P1[on_surface], X, E64, 0.25 * edge)
+    corner = np.full(len(P), -1)
+    corner[on_surface] = corner_of
     folded = sj1 <= 0
     best, best_bad, Pk = None, n_bad, P1
 
@@ -70,11 +72,13 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
             at = kind[ids] == k
             if at.any():
                 out[at] = igl.point_mesh_squared_distance(Z[ids[at]], X, elements)[2]
+        at = kind[ids] == 2
+        out[at] = X[corner[ids[at]]]
         return out
 
     for _ in range(slides):
         # only the neighbourhood of the folds moves: its surface points slide, its interior points follow
-        slide = on_surface & (kind < 2) & _near(H, folded, rings)
+        slide = on_surface & _near(H, folded, rings)
         ids = np.flatnonzero(slide)
         interior = np.flatnonzero(~on_surface & _near(H, folded, rings + 2))
         moving = slide.copy()
@@ -113,21 +117,25 @@ def _near(H, bad, rings):
 
 
 def _feature_kind(points, X, E, tol):
-    """(n,) int8 for points on the input: 0 on a face, 1 within ``tol`` of a feature edge of ``E``, 2 within
-    ``tol`` of a feature corner (a vertex with other than two feature edges)."""
+    """Where points on the input lie: kind (n,) int8, 0 on a face, 1 within ``tol`` of a feature edge of
+    ``E``, 2 within ``tol`` of a feature corner (a vertex with other than two feature edges); and
+    corner (n,) int, that corner's vertex id for kind 2 (-1 elsewhere)."""
     import igl
     from scipy.spatial import cKDTree
 
     kind = np.zeros(len(points), dtype=np.int8)
+    corner = np.full(len(points), -1)
     if len(E) == 0 or len(points) == 0:
-        return kind
+        return kind, corner
     d2 = igl.point_mesh_squared_distance(points, X, E)[0]
     kind[d2 < tol * tol] = 1
     degree = np.bincount(E.ravel(), minlength=len(X))
     corners = np.flatnonzero((degree > 0) & (degree != 2))
     if len(corners):
-        kind[cKDTree(X[corners]).query(points)[0] < tol] = 2
-    return kind
+        dist, nearest = cKDTree(X[corners]).query(points)
+        at = dist < tol
+        kind[at], corner[at] = 2, corners[nearest[at]]
+    return kind, corner
 
 
 def _project_where_valid(P, H, ids, target, *, floor: float = 0.2, max_passes: int = 20):

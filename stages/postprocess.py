@@ -32,7 +32,7 @@ from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 5
+VERSION = 6
 
 
 @dataclass(frozen=True)
