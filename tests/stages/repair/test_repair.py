@@ -107,9 +107,12 @@ def test_one_round_is_not_enough_for_the_screw():
     assert m.quick_polycube_flipped_axes[2] > 0.01 * len(F)
 
 
-@pytest.mark.xfail(strict=True, reason="open: with the honest feasibility check the screw ends feasible in the LP "
-                   "but the corner splitting leaves it strictly invalid and its fast polycube folds ~1.5% of the "
-                   "faces by Z (a single step per ramp must sit exactly one turn from the thread start)")
+@pytest.mark.xfail(strict=True, reason="open: the screw ends feasible in every LP but strictly invalid (a 1-face "
+                   "step, +-X and +-Y charts touching at the core edge of the thread start) and its fast polycube "
+                   "folds 1.3% of the faces by Z. The Z LP's cheapest jumps lower the inner corner of the thread "
+                   "start; a realisable labelling needs two bands per ramp, each bottom band after its top band "
+                   "along the thread (an X order the Z LP does not see); one band per ramp would need coplanar "
+                   "+X and -X walls at the core edge")
 def test_screw_gets_a_step_on_each_helical_chart():  # T5
     X, F = tets(*shapes.screw(turns=2))
     L = closest(X, F)
