@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
+from stages.fold_release import release_boundary_folds
 from stages.mapback import mapback
 from stages.mesh import hexmesh, shapes
 from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
-from stages.fold_release import release_boundary_folds
 from stages.postprocess import postprocess
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
@@ -147,7 +147,8 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
 
 def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
     """The same fold on the ball-like mesh: the slid points end on the curved input (they are projected
-    back), and the pull towards their start keeps the slide short (a free one leaves the surface)."""
+    back), and the pull towards their start keeps the slide short (measured: the boundary points move
+    4.5 cells in total, at most 0.73 of a cell, against 21.8 and 1.36 for a free slide)."""
     import igl
 
     m, X, F = curved
@@ -166,9 +167,10 @@ def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
     off = np.sqrt(igl.point_mesh_squared_distance(P1[on], X, F.astype(np.int64))[0])
     assert off.max() < 1e-9 * diag  # every boundary point on the input surface
     moved = np.linalg.norm(P1[on] - P[on], axis=1)
-    assert moved.max() < 2.0 * h  # the pushed point goes back about 1.5 cells, nothing moves further
     free = release_boundary_folds(P, m.H, X, F, proximal=0.0)[0]
     assert (scaled_jacobian(free, m.H) > 0).all()
+    moved_free = np.linalg.norm(free[on] - P[on], axis=1)
+    assert moved.max() < h and moved.sum() < 0.5 * moved_free.sum()
 
 
 def test_a_proximal_term_holds_the_variables_near_its_centre():
