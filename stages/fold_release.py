@@ -150,7 +150,7 @@ def _project_where_valid(P, H, ids, target, *, floor: float = 0.2, max_passes: i
         Q = P.copy()
         Q[ids[move]] = target[move]
         sj = scaled_jacobian(Q, H)
-        harmed = (sj < sj0) & ((sj <= 0) | (sj < floor))
+        harmed = (sj < sj0) & (sj < floor)  # floor > 0: inverted hexes are below it
         if not harmed.any():
             return Q
         at = position[np.unique(H[harmed])]
