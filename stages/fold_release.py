@@ -58,7 +58,7 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     F64 = np.asarray(F, dtype=np.int64)
     E64 = np.zeros((0, 2), np.int64) if feature_edges is None else np.asarray(feature_edges, dtype=np.int64)
     N, _ = face_normals(X, F)
-    edge = float(np.mean(np.linalg.norm(P1[H[:, 1]] - P1[H[:, 0]], axis=1)))
+    edge = ut.hex_reference_edge(P1, H)
     kind = np.zeros(len(P), dtype=np.int8)
     kind[on_surface], corner_of = _feature_kind(P1[on_surface], X, E64, 0.25 * edge)
     corner = np.full(len(P), -1)
@@ -90,8 +90,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         prox = np.zeros(len(z0))
         prox[3 * len(interior):] = proximal * np.repeat(point_weight[ids], 2) / edge**2
         # centred on the start P1 (its offset in the current tangent planes): the total slide is bounded
+        # (the interior variables have no pull, so their entries of the centre do not matter)
         center = z0 + B.T @ (P1.ravel() - B @ z0 - c)
-        center[:3 * len(interior)] = z0[:3 * len(interior)]
         slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
                            prox_center=center).X
         n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))

@@ -92,6 +92,12 @@ def hex_corner_tets(H, *, edge: float = 1.0):
     return T, G, np.full(len(T), edge**3 / 8.0)
 
 
+def hex_reference_edge(P, H):
+    """Mean length of the first edge (corners 0-1) of the hexes H over the points P: the reference cube
+    side of :func:`hex_corner_tets` that keeps det J about 1."""
+    return float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
+
+
 def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
     """Untangle the points of the hex mesh (P, H) not ``fixed`` (corner tets, unit-cube reference).
 
@@ -109,8 +115,7 @@ def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
     free = np.flatnonzero(~np.asarray(fixed, dtype=bool))
     if free.size == 0:
         return P, sj, False
-    edge = float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
-    T, G, w = hex_corner_tets(H, edge=edge)
+    T, G, w = hex_corner_tets(H, edge=hex_reference_edge(P, H))
     index = np.full((len(P), 3), -1, dtype=np.int64)
     index[free] = np.arange(3 * free.size).reshape(-1, 3)
     B, c = selection(index, P)
@@ -372,14 +377,14 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     Mt = M.T.tocsr()
     m = K @ c
 
-    z_start = z.copy() if prox_center is None else np.asarray(prox_center, dtype=np.float64)
+    center = z.copy() if prox_center is None else np.asarray(prox_center, dtype=np.float64)
     prox = None if prox is None else np.asarray(prox, dtype=np.float64)
 
     def fun(zz, eps):
         E, dJ, _ = _energy((M @ zz + m).reshape(3, 3, nT), w, eps, theta)
         g = Mt @ dJ.ravel()
         if prox is not None:
-            dz = zz - z_start
+            dz = zz - center
             E, g = E + 0.5 * float(np.dot(prox, dz * dz)), g + prox * dz
         return E, g
 
