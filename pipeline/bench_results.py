@@ -27,6 +27,7 @@ COLUMNS = (
     ("inverted_hexes", ("hex.inverted",)),
     ("hexes_sj_below_0_2", ("hex.below_0_2",)),
     ("hausdorff_rel", ("hex.hausdorff_rel",)),
+    ("fallback", ("fallback.stage",)),   # the polycube-route stage whose failure the grid mesher covered
 )
 
 #: the Gregson-style table of RESULTS.md: header -> result column
@@ -137,7 +138,8 @@ def results_markdown(rows, meta, plots) -> str:
                   "| model | " + " | ".join(h for h, _ in GREGSON) + " | peak MB | outcome |",
                   "|---|" + "---:|" * (len(GREGSON) + 1) + "---|"]
         for r in mrows:
-            outcome = "ok" if r["success"] else f"**failed** at {r['failed_stage']}"
+            outcome = ("ok" if not r.get("fallback") else f"grid fallback ({r['fallback']} failed)") \
+                if r["success"] else f"**failed** at {r['failed_stage']}"
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)
@@ -175,17 +177,19 @@ def _comparison(rows) -> list[str]:
     for mode in ("on", "off"):
         rs = [by[(m, mode)] for m in models if (m, mode) in by]
         ok = [r for r in rs if r["success"]]
+        polycube = [r for r in ok if not r.get("fallback")]
         sj = [r["mean_sj"] for r in ok if r.get("mean_sj") is not None]
         mins = [r["min_sj"] for r in ok if r.get("min_sj") is not None]
         inv = [r["inverted_hexes"] for r in ok if r.get("inverted_hexes") is not None]
         stats[mode] = [
-            f"{len(ok)}/{len(rs)} ({100.0 * len(ok) / max(len(rs), 1):.0f} %)",
+            f"{len(polycube)}/{len(rs)} ({100.0 * len(polycube) / max(len(rs), 1):.0f} %)",
+            f"{len(ok) - len(polycube)}/{len(rs)}",
             _fmt(sum(inv)) if inv else "\u2013",
             _fmt(sum(sj) / len(sj)) if sj else "\u2013",
             _fmt(min(mins)) if mins else "\u2013",
             _fmt(sum(float(r["t_total"] or 0.0) for r in rs), "t_"),
         ]
-    labels = ["runs succeeded", "hexes with SJ \u2264 0 (sum)", "mean SJ (mean over models)",
+    labels = ["meshed through the polycube", "meshed by the grid fallback", "hexes with SJ \u2264 0 (sum)", "mean SJ (mean over models)",
               "min SJ (worst model)", "t_total (sum, s)"]
     out = ["| | repair on | repair off |", "|---|---:|---:|"]
     out += [f"| {lab} | {a} | {b} |" for lab, a, b in zip(labels, stats["on"], stats["off"])]
@@ -194,11 +198,14 @@ def _comparison(rows) -> list[str]:
         a, b = by.get((m, "on")), by.get((m, "off"))
         if a is None or b is None:
             continue
-        if a["success"] != b["success"]:
-            win = "on" if a["success"] else "off"
-            loser = b if a["success"] else a
-            changed.append(f"- **{m}**: succeeds only with repair {win} (repair {loser['mode']}: failed at "
-                           f"`{loser['failed_stage']}`: {loser['failure']})")
+        a_ok, b_ok = a["success"] and not a.get("fallback"), b["success"] and not b.get("fallback")
+        if a_ok != b_ok:
+            win = "on" if a_ok else "off"
+            loser = b if a_ok else a
+            why = (f"failed at `{loser['failed_stage']}`: {loser['failure']}" if not loser["success"]
+                   else f"`{loser['fallback']}` failed, meshed by the grid fallback")
+            changed.append(f"- **{m}**: the polycube route succeeds only with repair {win} (repair "
+                           f"{loser['mode']}: {why})")
         elif a["success"] and (a.get("inverted_hexes") or 0) > 0 and not (b.get("inverted_hexes") or 0) > 0 \
                 or b["success"] and (b.get("inverted_hexes") or 0) > 0 and not (a.get("inverted_hexes") or 0) > 0:
             changed.append(f"- **{m}**: inverted hexes {_fmt(a.get('inverted_hexes'))} with repair, "
@@ -259,10 +266,12 @@ def _plots(out, rows, modes) -> dict:
     fig = _figure(4.5, 3.2)
     ax = fig.add_subplot()
     fail_stages = list(dict.fromkeys(r["failed_stage"] for r in rows if not r["success"]))
-    ok = [sum(1 for r in rows if r["mode"] == mode and r["success"]) for mode in modes]
+    ok = [sum(1 for r in rows if r["mode"] == mode and r["success"] and not r.get("fallback")) for mode in modes]
+    grid = [sum(1 for r in rows if r["mode"] == mode and r["success"] and r.get("fallback")) for mode in modes]
     names = [f"repair {m}" if m != "single" else "runs" for m in modes]
-    ax.bar(names, ok, color="#1b7f3b", label="succeeded")
-    bottom = np.array(ok, dtype=float)
+    ax.bar(names, ok, color="#1b7f3b", label="polycube")
+    ax.bar(names, grid, bottom=ok, color="#e0a800", label="grid fallback")
+    bottom = np.array(ok, dtype=float) + np.array(grid, dtype=float)
     reds = ["#b3261e", "#e06055", "#f2a49c", "#7a1a14", "#c9504a"]
     for j, st in enumerate(fail_stages):
         n = [sum(1 for r in rows if r["mode"] == mode and not r["success"] and r["failed_stage"] == st)

@@ -176,6 +176,7 @@ class _ProgressHooks:
     def __init__(self, console, quiet=False):
         from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
+        self.console, self.quiet = console, quiet
         self.progress = None if quiet else Progress(
             SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
             transient=False,
@@ -194,6 +195,13 @@ class _ProgressHooks:
         if row.name not in self.tasks:
             self.tasks[row.name] = self.progress.add_task(row.name, total=1)
         self.progress.update(self.tasks[row.name], completed=1, description=f"{row.name} ({row.status})")
+
+    def fallback(self, name, exc):
+        if name in self.tasks and self.progress:
+            self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: grid fallback)")
+        if not self.quiet:
+            self.console.print(f"[yellow]{name} failed[/yellow] ({type(exc).__name__}: {str(exc)[:200]}); "
+                               "meshing with the grid-based fallback (pipeline.fallback = \"none\" stops here).")
 
     def close(self):
         if self.progress:

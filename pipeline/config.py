@@ -24,7 +24,19 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 def _extra_tables():
     from . import io
 
-    return {"input": (io.load_input, {})}
+    return {"input": (io.load_input, {}), "pipeline": (pipeline_options, {})}
+
+
+def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid"):
+    """How the run goes on when the polycube route fails.
+
+    Parameters
+    ----------
+    fallback : {'grid', 'none'}
+        'grid': when polycube, voxelize or mapback fails, mesh the volume with the grid-based mesher
+        (stages/gridmesh.py) and go on with postprocess; the run reports ``fallback.*`` and why.
+        'none': the run stops at the failing stage with its error.
+    """
 
 
 def parameters(func) -> dict[str, inspect.Parameter]:
@@ -43,6 +55,8 @@ def tables() -> dict[str, tuple]:
     out = dict(_extra_tables())
     for s in registry.stages():
         out[s.name] = (s.func, s.bounds)
+    if registry.FALLBACK_REPLACES[-1] in out:  # the grid mesher stands in for the polycube route
+        out[registry.FALLBACK.name] = (registry.FALLBACK.func, registry.FALLBACK.bounds)
     return out
 
 

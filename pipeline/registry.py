@@ -4,6 +4,7 @@ A stage module that is not built yet is simply absent (its import fails with Mod
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from dataclasses import dataclass, field
 from typing import Callable
@@ -70,6 +71,30 @@ ALL_STAGES = (
           {"P": "mapback.P", "H": "mapback.H", "X": "input.V", "F": "input.F"},
           {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0), "slide_pull": (0.0, None)}),
 )
+
+
+#: the grid-based mesher that stands in for polycube -> voxelize -> mapback when one of those fails
+#: (``[pipeline] fallback = "grid"``); its outputs P, H replace mapback's as the postprocess inputs
+FALLBACK = Stage("gridmesh", "stages.gridmesh", "gridmesh",
+                 {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F"},
+                 {"size": POS, "target_count": (0, None), "depth": (-1.0, 1.0), "layer": (0.0, 1.0),
+                  "max_cells": (1, None)})
+FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
+
+
+def with_fallback(stages_: tuple) -> tuple:
+    """``stages_`` with the stages that :data:`FALLBACK` replaces swapped for it, and every input from
+    them read from it instead (``mapback.P`` -> ``gridmesh.P``)."""
+    out = []
+    for s in stages_:
+        if s.name in FALLBACK_REPLACES:
+            if FALLBACK not in out:
+                out.append(FALLBACK)
+            continue
+        inputs = {a: (f"{FALLBACK.name}.{r.split('.', 1)[1]}" if r.split(".", 1)[0] in FALLBACK_REPLACES else r)
+                  for a, r in s.inputs.items()}
+        out.append(dataclasses.replace(s, inputs=inputs))
+    return tuple(out)
 
 
 def _available(stage: Stage) -> bool:

@@ -64,10 +64,13 @@ def write_report(out, *, stages=None, rows=None) -> Path:
     found = stage_folders(out)
     if not found:
         raise ConfigError(f"run folder {out} holds no stage folders (NN_stage/); run the pipeline first.")
-    if stages is None:
-        from . import registry
+    from . import registry
 
+    if stages is None:
         stages = registry.names()
+    fell_back = _read_fallback(out)
+    if fell_back:  # the grid mesher stood in for the polycube route
+        stages = [s.name for s in registry.with_fallback(tuple(s for s in registry.stages() if s.name in stages))]
     expected = ["input", *stages]
     done = {name for name, folder in found if cache.read_manifest(folder) is not None}
     missing = [n for n in expected if n not in done]
@@ -84,7 +87,7 @@ def write_report(out, *, stages=None, rows=None) -> Path:
         m.pop("wall_s", None)
         summary.update(m)
     status = {r.name: r.status for r in rows} if rows is not None else {}
-    page = _page(out, found, found_live, stale, expected, missing, failure, summary, status)
+    page = _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back)
     path = out / REPORT
     write_text(path, page)
     return path
@@ -156,6 +159,19 @@ def _read_failure(out):
             return {"stage": data["failed.stage"], "error": data.get("failed.type", ""),
                     "message": data.get("failed.error", "")}
     return None
+
+
+def _read_fallback(out):
+    """``{"stage", "type", "error"}`` of the polycube-route failure after which the run fell back to the
+    grid mesher (``fallback.*`` keys of ``summary.json``), or None."""
+    try:
+        data = json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or "fallback.used" not in data:
+        return None
+    return {"stage": data.get("fallback.stage", ""), "type": data.get("fallback.type", ""),
+            "error": data.get("fallback.error", "")}
 
 
 def _model_name(out, found):
@@ -284,9 +300,15 @@ def _metrics_tables(found):
     return '<section><h2>Metrics</h2><div class="mgrid">' + "".join(blocks) + "</div></section>"
 
 
-def _page(out, found, found_live, stale, expected, missing, failure, summary, status):
+def _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back=None):
     model = _model_name(out, found)
     cls, title, text = _outcome(expected, missing, failure)
+    if fell_back:
+        cls = "warn" if cls == "ok" else cls
+        title += " (grid fallback)"
+        text += (f"<br>Stage <b>{_e(fell_back['stage'])}</b> failed (<code>{_e(fell_back['type'])}</code> "
+                 f"{_e(fell_back['error'])}), so the volume was meshed by the grid-based fallback (gridmesh) "
+                 "instead of the polycube; <code>pipeline.fallback = \"none\"</code> stops there instead.")
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -322,6 +344,7 @@ code { font-family:"DejaVu Sans Mono", Menlo, Consolas, monospace; font-size:.9e
 .outcome { padding:10px 14px; border-radius:6px; margin:0 0 8px; border-left:5px solid; }
 .outcome.ok { background:var(--okbg); border-color:var(--ok); }
 .outcome.fail { background:var(--badbg); border-color:var(--bad); }
+.outcome.warn { background:var(--warnbg); border-color:var(--warn); }
 .cards { display:flex; flex-wrap:wrap; gap:12px; }
 .card { background:#fff; border:1px solid var(--line); border-radius:8px; padding:10px 16px; min-width:150px;
         border-top:4px solid var(--line); }

@@ -40,7 +40,7 @@ def read_metrics(folder) -> dict:
 KEY_METRICS = (
     "input.n_faces", "tetrahedralize.n_tets", "deform.alignment_error_after", "labeling.charts",
     "labeling.valid", "repair.steps_inserted", "repair.infeasible_axes_after", "polycube.inverted_tets",
-    "voxelize.n_hex", "hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian",
+    "voxelize.n_hex", "gridmesh.n_hex", "hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian",
 )
 
 

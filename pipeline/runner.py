@@ -20,7 +20,7 @@ INPUT_VERSION = 1
 @dataclass
 class StageRow:
     name: str
-    status: str          # "computed", "cached", "recomputed (corrupt)"
+    status: str          # "computed", "cached", "recomputed (corrupt)", "failed" (the grid fallback took over)
     wall_s: float        # wall time of the stage when it was computed
     folder: Path
     metrics: dict = field(default_factory=dict)
@@ -119,14 +119,30 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     rows.append(row)
     hooks.end(row)
 
-    for index, stage in enumerate(chosen, start=1):
+    fallback = None  # {"fallback.stage": ..., ...} once the grid mesher stands in for the polycube route
+    may_fall_back = (config["pipeline"]["fallback"] == "grid"
+                     and chosen[-1].name not in registry.FALLBACK_REPLACES
+                     and registry.FALLBACK_REPLACES[-1] in {s.name for s in chosen})
+    runnable = set(runnable)
+    stages_ = list(chosen)
+    index = 0
+    while index < len(stages_):
+        stage = stages_[index]
+        index += 1
         params = config[stage.name]
         inputs = {arg: digests[ref] for arg, ref in stage.inputs.items()}
         key = cache.stage_key(stage.name, stage.version, params, inputs)
-        folder = out / folder_name(index, stage.name)
+        folder = out / _folder(stage)
         state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
         if not recompute:
+            if (state != "fresh" and may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES
+                    and cache.read_manifest(out / _folder(registry.FALLBACK)) is not None):
+                # a rerun of a later stage of a run that fell back: the grid mesher's chain, from the cache
+                fallback = _earlier_fallback(out, stage.name)
+                stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
+                index = 0
+                continue
             if state != "fresh":
                 raise ConfigError(
                     f"stage {stage.name} is {state} in {out}; run it first (hexcube run --until {stage.name})."
@@ -147,9 +163,19 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         try:
             result = stage.func(**kwargs, **params)
         except HexcubeError as exc:
+            failure = {"failed.stage": stage.name, "failed.error": str(exc), "failed.type": type(exc).__name__}
+            if may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES:
+                # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
+                fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": str(exc),
+                            "fallback.type": type(exc).__name__}
+                rows.append(StageRow(stage.name, "failed", time.perf_counter() - t0, folder))
+                hooks.fallback(stage.name, exc)
+                runnable.add(registry.FALLBACK.name)
+                stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
+                index = 0
+                continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
-            write_summary(out, rows, failure={"failed.stage": stage.name, "failed.error": str(exc),
-                                              "failed.type": type(exc).__name__})
+            write_summary(out, rows, failure={**(fallback or {}), **failure})
             if full_run:
                 report.write_report(out, rows=rows)
             raise
@@ -179,14 +205,46 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
         rows.append(row)
         hooks.end(row)
-    write_summary(out, rows)
+    write_summary(out, rows, failure=fallback)
     if full_run:
         report.write_report(out, rows=rows)
     return RunResult(out=out, rows=rows)
 
 
+def done(rows) -> set:
+    """Names of the stages in ``rows`` (computed or cached)."""
+    return {r.name for r in rows}
+
+
+def _summary_fallback(out) -> dict:
+    """The ``fallback.*`` entries of the run folder's ``summary.json`` (empty unless its run fell back)."""
+    import json
+
+    try:
+        old = json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return {k: v for k, v in old.items() if k.startswith("fallback.")} if isinstance(old, dict) else {}
+
+
+def _earlier_fallback(out, stage_name) -> dict:
+    """The ``fallback.*`` entries of the run that fell back, for a rerun of a later stage."""
+    return _summary_fallback(out) or {"fallback.used": "grid", "fallback.stage": stage_name,
+                                      "fallback.error": "(an earlier run)", "fallback.type": ""}
+
+
+def _folder(stage) -> str:
+    """``NN_stage``; the grid mesher takes the number of the last stage it replaces (mapback's), so the
+    stages after it keep theirs."""
+    if stage is registry.FALLBACK:
+        names = [s.name for s in registry.stages()]
+        return folder_name(names.index(registry.FALLBACK_REPLACES[-1]) + 1, stage.name)
+    return folder_name([s.name for s in registry.stages()].index(stage.name) + 1, stage.name)
+
+
 def write_summary(out, rows, failure=None):
-    """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times (and the failure, if any)."""
+    """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times (and the failure or the
+    fallback, if any)."""
     summary = dict(failure or {})
     for r in rows:
         m = dict(r.metrics)
@@ -206,8 +264,11 @@ def status(out, config):
     digests = {f"input.{k}": d for k, d in man["outputs"].items()}
     rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
     broken = False
-    for index, stage in enumerate(registry.stages(), start=1):
-        folder = out / folder_name(index, stage.name)
+    chain = registry.stages()
+    if _summary_fallback(out):
+        chain = registry.with_fallback(chain)  # the last run fell back to the grid mesher
+    for stage in chain:
+        folder = out / _folder(stage)
         if broken:
             rows.append((stage.name, "missing" if cache.read_manifest(folder) is None else "stale",
                          reports.read_metrics(folder)))
@@ -228,4 +289,7 @@ class _NoHooks:
         pass
 
     def end(self, row):
+        pass
+
+    def fallback(self, name, exc):
         pass

@@ -11,6 +11,8 @@ import pytest
 from pipeline import cli, registry
 
 SMALL_SHARED_MODEL = "hexme_s09o_bridge"
+#: models of the "all" list that mesh only through the grid fallback (their polycube fails: RESULTS.md)
+FALLS_BACK = {"hexme_n10o_qtorus_cyl"}
 
 pytestmark = pytest.mark.slow
 
@@ -60,3 +62,27 @@ def test_shared_model_goes_to_hexes(model, surfaces_dir, tmp_path):
     assert s["hex.inverted"] == 0
     assert s["hex.count"] > 0
     assert s["hex.hausdorff_rel"] < 0.02
+    assert "fallback.used" not in s or model in FALLS_BACK, s.get("fallback.error")
+
+
+def test_unrealisable_ring_falls_back_to_the_grid_mesher_or_stops_clearly(tmp_path):
+    """The ring whose top descends all the way round (T3), with the repair off: the polycube cannot be
+    realised; by default the grid mesher meshes it instead (and the summary says why), and with
+    ``pipeline.fallback = "none"`` the run stops at polycube with a non-zero exit code."""
+    from pipeline.files import write_obj
+    from stages.mesh import shapes
+
+    _require_full_pipeline()
+    src = tmp_path / "ring.obj"
+    write_obj(src, *shapes.square_ring(edge=0.15))
+    out = tmp_path / "ring"
+    args = ["run", "--input", str(src), "--out", str(out), "-q", "--set", "repair.enabled=false",
+            "--set", "polycube.max_untangle_rounds=10", "--set", "polycube.untangle_iterations=100"]
+    assert cli.main(args) == 0
+    s = _summary(out)
+    assert s["fallback.stage"] == "polycube" and "inverted tets" in s["fallback.error"]
+    assert s["hex.inverted"] == 0 and s["hex.count"] > 100 and s["hex.hausdorff_rel"] < 0.03
+    assert (out / "07_gridmesh" / "metrics.json").is_file() and not (out / "05_polycube").exists()
+    assert cli.main(args + ["--set", "pipeline.fallback=none"]) != 0
+    s = _summary(out)
+    assert s["failed.stage"] == "polycube" and "fallback.stage" not in s

@@ -130,8 +130,8 @@ def test_toy_bench_runs_both_modes_and_isolates_failures(monkeypatch, models, tm
     assert data["meta"]["code"] == bench.code_version()  # None outside a git checkout
     assert data["meta"]["code"] is None or f"from code `{data['meta']['code']}`" in md
     for text in ["## Repair on", "## Repair off", "| model | #tets | #charts | #corners | #steps | #hex | min SJ",
-                 "## With and without repair", "| runs succeeded | 2/3 (67 %) | 1/3 (33 %) |",
-                 "**hard**: succeeds only with repair on", "[easy](easy/repair_on/report.html)",
+                 "## With and without repair", "| meshed through the polycube | 2/3 (67 %) | 1/3 (33 %) |", "| meshed by the grid fallback | 0/3 | 0/3 |",
+                 "**hard**: the polycube route succeeds only with repair on", "[easy](easy/repair_on/report.html)",
                  "![Min scaled Jacobian per model](min_sj.png)", "0.13 \u2013 0.27", "0.887",
                  "## Label repair", "| model | #tri | infeasible before | infeasible after | #steps |"]:
         assert text in md, text

@@ -22,7 +22,7 @@ def write(tmp_path, text):
 
 def test_defaults_come_from_signatures():
     cfg = config.load(None)
-    assert cfg["a"] == {"scale": 1.0} and cfg["b"] == {"offset": 0.0, "mode": "plain"}
+    assert cfg["a"] == {"scale": 1.0} and cfg["b"] == {"offset": 0.0, "mode": "plain", "fail": False}
     assert cfg["input"] == {"allow_multiple_components": False}
 
 

@@ -132,3 +132,52 @@ def test_stage_failure_is_recorded_in_summary(toy, monkeypatch):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failed.stage"] == "c" and "cannot work" in summary["failed.error"]
     assert "b.value" in summary and not (out / "03_c").exists()
+
+
+# ---------------------------------------------------------------- the grid fallback (toy: g stands in for b)
+
+@pytest.fixture
+def toy_fallback(toy, monkeypatch):
+    monkeypatch.setattr(registry, "FALLBACK", registry.Stage("g", "toy_stages", "stage_g", {"V": "input.V"}))
+    monkeypatch.setattr(registry, "FALLBACK_REPLACES", ("b",))
+    toy_stages.FALLBACK_CALLS["g"] = 0
+    return toy
+
+
+def test_failing_stage_falls_back_and_the_run_goes_on(toy_fallback):
+    import json
+
+    from pipeline import io as pipeline_io
+
+    src, out = toy_fallback
+    res = _run(src, out, ["b.fail=true"])
+    assert statuses(res) == {"input": "computed", "a": "computed", "b": "failed", "g": "computed", "c": "computed"}
+    assert (out / "02_g" / "metrics.json").is_file() and not (out / "02_b").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fallback.stage"] == "b" and summary["fallback.type"] == "StageFailedError"
+    assert "b cannot do it" in summary["fallback.error"] and "failed.stage" not in summary
+    V = pipeline_io.load_input(str(src)).V
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * V)  # c ran on g's output
+    assert "grid fallback" in (out / "report.html").read_text()
+    # a rerun of the last stage alone takes g from the cache; the status follows the fallback chain
+    again = _run(src, out, ["b.fail=true", "c.interrupt=false"], only="c", force=True)
+    assert statuses(again) == {"input": "cached", "a": "cached", "g": "cached", "c": "computed"}
+    assert toy_stages.FALLBACK_CALLS["g"] == 1
+    assert [name for name, _, _ in runner.status(out, config.load(None, ["b.fail=true"]))] == ["input", "a", "g", "c"]
+
+
+def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
+    from stages.mesh.errors import StageFailedError
+
+    src, out = toy_fallback
+    with pytest.raises(StageFailedError, match="b cannot do it"):
+        _run(src, out, ["b.fail=true", "pipeline.fallback=none"])
+    assert toy_stages.FALLBACK_CALLS["g"] == 0 and not (out / "02_g").exists()
+
+
+def test_stages_until_the_replaced_one_do_not_fall_back(toy_fallback):
+    from stages.mesh.errors import StageFailedError
+
+    src, out = toy_fallback
+    with pytest.raises(StageFailedError):
+        _run(src, out, ["b.fail=true"], until="b")

@@ -4,8 +4,11 @@ from typing import Literal
 
 import numpy as np
 
+from stages.mesh.errors import StageFailedError
+
 VERSION = 1
 CALLS = {"a": 0, "b": 0, "c": 0}
+FALLBACK_CALLS = {"g": 0}
 
 
 @dataclass(frozen=True)
@@ -30,8 +33,10 @@ def stage_a(V, F, *, scale: float = 1.0):
     return RA(Xa=V * scale, metrics=M(float(scale)))
 
 
-def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain"):
+def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain", fail: bool = False):
     CALLS["b"] += 1
+    if fail:
+        raise StageFailedError("b cannot do it.")
     return RB(Xb=Xa + offset, metrics=M(float(offset)))
 
 
@@ -40,3 +45,9 @@ def stage_c(Xb, *, interrupt: bool = False):
     if interrupt:
         raise KeyboardInterrupt
     return RB(Xb=Xb * 2, metrics=M(float(Xb.sum())))
+
+
+def stage_g(V, *, shift: float = 0.0):
+    """Stand-in for the grid mesher: gives c its input when b fails."""
+    FALLBACK_CALLS["g"] += 1
+    return RB(Xb=V + shift, metrics=M(float(shift)))

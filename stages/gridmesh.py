@@ -1,0 +1,206 @@
+"""Grid-based hex mesh of a closed volume: the fallback when no fold-free polycube of the labels is found.
+
+Cells of a regular grid whose centres lie inside the surface are kept, then made *well-composed*
+(every 2x2x2 block of cells has face-connected filled and empty parts, so the cell set's boundary is a
+2-manifold) by removing cells; the boundary points of the cell set move along their normals onto the
+surface. The postprocess stage then pads (pillows), releases folds, untangles and smooths as it does for
+a polycube mesh. Hexes are axis-aligned inside, so only the padding layer and
+its neighbours are distorted; sharp features that are not grid-aligned are only as good as the
+postprocess's feature projection makes them.
+
+References: Schneiders 1996 (grid-based hex meshing); Mitchell & Tautges 1995 (pillowing);
+Latecki 1997 (well-composed sets).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import product
+
+import numpy as np
+
+from .mesh import checks
+from .mesh.errors import StageFailedError
+from .mesh.hex_quality import scaled_jacobian
+from .mesh.hexmesh import boundary_quads, point_normals
+from .mesh.simplices import mean_edge_length, tet_volumes
+
+VERSION = 1
+
+#: corner offsets of a VTK hexahedron (bottom face counter-clockwise seen from the top, then the top)
+HEX_CORNERS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]])
+
+
+@dataclass(frozen=True)
+class GridMetrics:
+    size: float                  # cell edge h
+    n_cells: int                 # grid cells kept (before padding)
+    n_removed_for_manifold: int  # cells removed to make the cell set well-composed
+    n_padding: int               # padding hexes (one per boundary quad of the cell set)
+    n_hex: int
+    min_sj: float                # 8-corner scaled Jacobian of the raw hexes
+    mean_sj: float
+    n_inverted: int
+
+
+@dataclass(frozen=True)
+class GridResult:
+    P: np.ndarray                # (nP, 3) float64 hex points (boundary points on the surface)
+    H: np.ndarray                # (nH, 8) int32 hexes, VTK order
+    metrics: GridMetrics
+
+
+def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float = 0.0, layer: float = 0.3,
+             max_cells: int = 20_000_000) -> GridResult:
+    """All-hex mesh of the volume of the tet mesh (X, T) from a regular grid plus one padding layer.
+
+    Parameters
+    ----------
+    X : (nX, 3) float64 tet vertices; T : (nT, 4) int32 tets; F : (nF, 3) int32 boundary faces, outward.
+    size : float
+        Cell edge h (used when > 0).
+    target_count : int
+        Approximate number of grid cells N when ``size`` is 0: h = (vol / N)^(1/3); with neither,
+        h = the mean boundary edge length (as the voxelize stage does for a polycube).
+    depth : float
+        A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
+    layer : float
+        Minimum thickness of the padding layer along the normal, relative to h.
+    max_cells : int
+        Limit on the candidate cells of the bounding box (memory guard).
+
+    Returns
+    -------
+    GridResult
+
+    Raises
+    ------
+    StageFailedError
+        No cell fits inside (h too large for the volume) or the grid exceeds ``max_cells``.
+    """
+    import igl
+
+    X = checks.as_points(X, name="X")
+    T = checks.as_simplices(T, 4, len(X), name="T")
+    F = checks.as_simplices(F, 3, len(X), name="F")
+    if size > 0:
+        h = float(size)
+    elif target_count > 0:
+        h = float(np.cbrt(tet_volumes(X, T).sum() / target_count))
+    else:
+        h = mean_edge_length(X, F)
+    lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
+    n = np.ceil((hi - lo) / h).astype(np.int64) + 1
+    if np.prod(n) > max_cells:
+        raise StageFailedError(f"the grid of cell size {h:.4g} has {int(np.prod(n))} cells, over max_cells = {max_cells}.")
+    # centred: a lattice through the bbox corner puts the axis-aligned faces there exactly on lattice
+    # planes, and the points on them cannot move to the features (hexme_i02o_m2, i04, i10: 2-21 hexes
+    # stay inverted, none with the centred lattice)
+    origin = 0.5 * (lo + hi) - 0.5 * h * n
+    F64 = F.astype(np.int64)
+    centres = origin + h * (np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3) + 0.5)
+    sd, _, _, _ = igl.signed_distance(centres, X, F64, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
+    cells = (sd <= -depth * h).reshape(tuple(n))
+    n_before = int(cells.sum())
+    cells = well_composed(cells)
+    if not cells.any():
+        raise StageFailedError(f"no grid cell of size {h:.4g} fits inside the surface; lower the size.")
+    P, H = cell_hexes(cells, origin, h)
+    Q, _ = boundary_quads(H)
+    on = np.unique(Q.ravel())
+    S, N = _surface_points(P, Q, on, X, F64, max_distance=2.0 * h)
+    # padding layer: the boundary points go onto the surface, their inner copies at least
+    # ``layer`` x h under it along the normal (staircase points outside the surface included)
+    below = np.einsum("ij,ij->i", S - P[on], N)
+    inner = np.where((below < layer * h)[:, None], S - layer * h * N, P[on])
+    P[on] = inner
+    outer = np.full(len(P), -1, dtype=np.int64)
+    outer[on] = len(P) + np.arange(len(on))
+    pad = np.concatenate([Q, outer[Q]], axis=1).astype(np.int32)
+    P = np.vstack([P, S])
+    H = np.vstack([H, pad])
+    sj = scaled_jacobian(P, H)
+    metrics = GridMetrics(size=h, n_cells=int(cells.sum()), n_removed_for_manifold=n_before - int(cells.sum()),
+                          n_padding=len(pad), n_hex=len(H), min_sj=float(sj.min()), mean_sj=float(sj.mean()),
+                          n_inverted=int((sj <= 0).sum()))
+    return GridResult(P=P, H=H, metrics=metrics)
+
+
+def _surface_points(P, Q, on, X, F64, *, max_distance):
+    """Where the lines through the boundary points ``on`` of the quad surface (P, Q) along their normals
+    first meet the surface (X, F64), forwards or backwards; the closest surface point where neither ray
+    meets it within ``max_distance``.
+
+    Moving along the normal keeps every quad at the point facing the same way (a closest point can lie
+    in the plane of one of the quads, at convex edges of the staircase: a flat hex)."""
+    import igl
+
+    O, N = P[on], point_normals(P, Q, len(P))[on]
+    tree = igl.AABB()
+    tree.init(X, F64)
+    _, _, C = igl.point_mesh_squared_distance(O, X, F64)
+    best = np.full(len(on), np.inf)
+    for sign in (1.0, -1.0):
+        face, t, _ = tree.intersect_ray_first(X, F64, O, sign * N)
+        hit = (face >= 0) & (t >= 0) & (t <= max_distance) & (t < best)
+        C[hit] = O[hit] + sign * t[hit, None] * N[hit]
+        best[hit] = t[hit]
+    return C, N
+
+
+def cell_hexes(cells, origin, h):
+    """Points and VTK hexes of the True cells of a boolean grid (cell (i, j, k) spans origin + h [i, i+1] x ...)."""
+    idx = np.argwhere(cells)
+    shape = np.array(cells.shape) + 1
+    corner_ids = np.ravel_multi_index((idx[:, None, :] + HEX_CORNERS[None]).reshape(-1, 3).T, shape).reshape(-1, 8)
+    used, H = np.unique(corner_ids, return_inverse=True)
+    P = origin + h * np.stack(np.unravel_index(used, shape), axis=1).astype(np.float64)
+    return P, H.reshape(-1, 8).astype(np.int32)
+
+
+def _block_fixes():
+    """Per 8-bit 2x2x2 block configuration: the fewest filled cells to remove so the filled and the empty
+    cells are each face-connected in the block (bit b = cell (b >> 2 & 1, b >> 1 & 1, b & 1))."""
+    adjacent = [[a ^ (1 << s) for s in range(3)] for a in range(8)]
+
+    def connected(mask):
+        members = [b for b in range(8) if mask >> b & 1]
+        if not members:
+            return True
+        seen, stack = {members[0]}, [members[0]]
+        while stack:
+            for nb in adjacent[stack.pop()]:
+                if mask >> nb & 1 and nb not in seen:
+                    seen.add(nb)
+                    stack.append(nb)
+        return len(seen) == len(members)
+
+    ok = np.array([connected(m) and connected(255 ^ m) for m in range(256)])
+    removal = np.zeros(256, dtype=np.int64)
+    by_size = sorted(range(256), key=lambda r: (bin(r).count("1"), r))
+    for m in np.flatnonzero(~ok):
+        removal[m] = next(r for r in by_size if r & m == r and ok[m & ~r])
+    return ok, removal
+
+
+_BLOCK_OK, _BLOCK_REMOVAL = _block_fixes()
+
+
+def well_composed(cells, max_passes: int = 50):
+    """Copy of the boolean cell grid with cells removed until every 2x2x2 block is well-composed (its
+    filled and its empty cells each face-connected): then the boundary of the cell set is a 2-manifold
+    (no two cells sharing only an edge or a vertex). Removal only, so the set stays inside its start."""
+    c = np.pad(np.asarray(cells, dtype=bool), 1)
+    offsets = list(product((0, 1), repeat=3))
+    for _ in range(max_passes):
+        m = c.shape
+        code = np.zeros(tuple(k - 1 for k in m), dtype=np.int64)
+        for b, (i, j, k) in enumerate(offsets):
+            code |= c[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k].astype(np.int64) << b
+        bad = ~_BLOCK_OK[code]
+        if not bad.any():
+            return c[1:-1, 1:-1, 1:-1].copy()
+        rem = _BLOCK_REMOVAL[code] * bad
+        for b, (i, j, k) in enumerate(offsets):
+            hit = (rem >> b & 1).astype(bool)
+            c[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k][hit] = False
+    raise StageFailedError(f"the grid cells are not well-composed after {max_passes} removal passes.")

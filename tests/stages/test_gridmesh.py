@@ -1,0 +1,100 @@
+"""Tests of stages/gridmesh.py: the grid-based fallback mesher."""
+from itertools import product
+
+import numpy as np
+import pytest
+
+from stages import gridmesh as gm
+from stages.mesh import shapes
+from stages.mesh.errors import StageFailedError
+from stages.mesh.hex_quality import scaled_jacobian
+from stages.mesh.hexmesh import boundary_quads
+from stages.postprocess import postprocess
+
+
+def fan_tets(V, F):
+    """A star-shaped surface filled with one tet per face and its centroid (enough for gridmesh's volume)."""
+    X = np.vstack([V, V.mean(axis=0)])
+    return X, np.column_stack([F[:, [0, 2, 1]], np.full(len(F), len(V))]).astype(np.int32)
+
+
+def well_composed_everywhere(cells):
+    c = np.pad(cells, 1)
+    m = c.shape
+    code = np.zeros(tuple(k - 1 for k in m), dtype=np.int64)
+    for b, (i, j, k) in enumerate(product((0, 1), repeat=3)):
+        code |= c[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k].astype(np.int64) << b
+    return bool(gm._BLOCK_OK[code].all())
+
+
+@pytest.mark.parametrize("second", [(1, 1, 0), (1, 1, 1)])
+def test_cells_touching_along_an_edge_or_at_a_vertex_only_lose_one(second):
+    cells = np.zeros((2, 2, 2), dtype=bool)
+    cells[0, 0, 0] = cells[second] = True
+    out = gm.well_composed(cells)
+    assert out.sum() == 1 and well_composed_everywhere(out)
+
+
+def test_face_connected_cells_are_kept():
+    cells = np.zeros((4, 3, 3), dtype=bool)
+    cells[:, 1, 1] = True
+    cells[0, :, 1] = True  # an L of face-connected cells
+    assert np.array_equal(gm.well_composed(cells), cells)
+
+
+def test_random_cell_sets_end_well_composed():
+    rng = np.random.default_rng(3)
+    cells = rng.random((8, 7, 6)) < 0.6
+    out = gm.well_composed(cells)
+    assert well_composed_everywhere(out) and not (out & ~cells).any() and out.sum() > 0.3 * cells.sum()
+
+
+def test_block_table_accepts_exactly_the_well_composed_blocks():
+    assert gm._BLOCK_OK[0] and gm._BLOCK_OK[255] and gm._BLOCK_OK[0b00000011]  # two face neighbours
+    assert not gm._BLOCK_OK[0b10000001]                                         # opposite corners
+    for m in np.flatnonzero(~gm._BLOCK_OK):
+        assert gm._BLOCK_OK[m & ~gm._BLOCK_REMOVAL[m]] and gm._BLOCK_REMOVAL[m] & m == gm._BLOCK_REMOVAL[m]
+
+
+def test_sphere_boundary_lies_on_the_surface_and_cells_are_cubes():
+    V, F = shapes.sphere(edge=0.1)
+    X, T = fan_tets(V, F)
+    r = gm.gridmesh(X, T, F, size=0.25)
+    m = r.metrics
+    assert m.n_hex == m.n_cells + m.n_padding and m.n_removed_for_manifold == 0
+    assert abs(m.n_cells - 4.19 / 0.25 ** 3) < 0.2 * 4.19 / 0.25 ** 3  # about vol / h^3 cells
+    import igl
+
+    Q, _ = boundary_quads(r.H)
+    d2, _, _ = igl.point_mesh_squared_distance(r.P[np.unique(Q)], X, F.astype(np.int64))
+    assert np.sqrt(d2.max()) < 1e-7
+    inner = ~np.isin(r.H[:m.n_cells], np.unique(r.H[m.n_cells:])).any(axis=1)
+    assert inner.sum() > 50 and np.allclose(scaled_jacobian(r.P, r.H[:m.n_cells][inner]), 1.0)
+    assert m.n_inverted == 0 and m.min_sj > 0.1
+
+
+def test_sphere_through_postprocess_is_a_good_mesh():
+    V, F = shapes.sphere(edge=0.1)
+    X, T = fan_tets(V, F)
+    r = gm.gridmesh(X, T, F, size=0.25)
+    q = postprocess(r.P, r.H, X, F).metrics.hex
+    assert q.inverted == 0 and q.min_scaled_jacobian > 0.5 and q.mean_scaled_jacobian > 0.8
+    assert q.hausdorff_rel < 0.01
+
+
+def test_default_size_is_the_mean_edge_and_target_count_sets_it():
+    V, F = shapes.sphere(edge=0.2)
+    X, T = fan_tets(V, F)
+    a = gm.gridmesh(X, T, F)
+    assert abs(a.metrics.size - 0.2) < 0.05
+    b = gm.gridmesh(X, T, F, target_count=500)
+    assert abs(b.metrics.n_cells - 500) < 150
+
+
+def test_too_large_cells_fail_clearly():
+    V, F = shapes.box((1.0, 1.0, 0.1), edge=0.1)
+    X, T = fan_tets(V, F)
+    with pytest.raises(StageFailedError, match="no grid cell"):
+        gm.gridmesh(X, T, F, size=0.5, depth=0.5)
+    with pytest.raises(StageFailedError, match="max_cells"):
+        gm.gridmesh(X, T, F, size=0.01, max_cells=1000)
