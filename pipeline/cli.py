@@ -150,6 +150,12 @@ def _cmd_cache(args) -> int:
         if folder.is_dir():
             shutil.rmtree(folder)
             removed += 1
+        folder.with_name(f"{folder.name}.failed.json").unlink(missing_ok=True)  # a remembered failure
+    last = registry.FALLBACK_REPLACES[-1]  # the grid fallback's folder goes with the stages it replaces
+    fallback = out / f"{names.index(last) if last in names else 0:02d}_{registry.FALLBACK.name}"
+    if last in names and fallback.is_dir() and start <= names.index(last):
+        shutil.rmtree(fallback)
+        removed += 1
     print(f"removed {removed} cached stage folder(s) from {out}")
     return EXIT_OK
 

@@ -20,7 +20,8 @@ INPUT_VERSION = 1
 @dataclass
 class StageRow:
     name: str
-    status: str          # "computed", "cached", "recomputed (corrupt)", "failed" (the grid fallback took over)
+    status: str          # "computed", "cached", "recomputed (corrupt)", "failed" / "failed (cached)" (the grid
+                         # fallback took over; "cached": the same inputs failed in an earlier run)
     wall_s: float        # wall time of the stage when it was computed
     folder: Path
     metrics: dict = field(default_factory=dict)
@@ -157,6 +158,16 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             continue
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
+        known = _known_failure(folder, key) if (may_fall_back and fallback is None and not force
+                                                and stage.name in registry.FALLBACK_REPLACES) else None
+        if known is not None:  # this stage failed on these very inputs before: straight to the fallback
+            fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": known["error"],
+                        "fallback.type": known["type"]}
+            rows.append(StageRow(stage.name, "failed (cached)", known["wall_s"], folder))
+            runnable.add(registry.FALLBACK.name)
+            stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
+            index = 0
+            continue
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
         t0 = time.perf_counter()
@@ -168,7 +179,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
                 fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": str(exc),
                             "fallback.type": type(exc).__name__}
-                rows.append(StageRow(stage.name, "failed", time.perf_counter() - t0, folder))
+                wall = time.perf_counter() - t0
+                _remember_failure(folder, key, exc, wall)
+                rows.append(StageRow(stage.name, "failed", wall, folder))
                 hooks.fallback(stage.name, exc)
                 runnable.add(registry.FALLBACK.name)
                 stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
@@ -214,6 +227,27 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
 def done(rows) -> set:
     """Names of the stages in ``rows`` (computed or cached)."""
     return {r.name for r in rows}
+
+
+def _failure_file(folder) -> Path:
+    return Path(folder).with_name(f"{Path(folder).name}.failed.json")
+
+
+def _remember_failure(folder, key, exc, wall):
+    """Record that the stage failed on the inputs and parameters of ``key`` (next to its folder), so a
+    rerun falls back at once instead of repeating a failing solve that can take minutes."""
+    write_json(_failure_file(folder), {"key": key, "type": type(exc).__name__, "error": str(exc), "wall_s": wall})
+
+
+def _known_failure(folder, key):
+    """The recorded failure of the stage for ``key`` (see :func:`_remember_failure`), or None."""
+    import json
+
+    try:
+        data = json.loads(_failure_file(folder).read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("key") == key else None
 
 
 def _summary_fallback(out) -> dict:

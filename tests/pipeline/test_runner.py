@@ -159,6 +159,11 @@ def test_failing_stage_falls_back_and_the_run_goes_on(toy_fallback):
     V = pipeline_io.load_input(str(src)).V
     assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * V)  # c ran on g's output
     assert "grid fallback" in (out / "report.html").read_text()
+    # a plain rerun knows that b fails on these inputs and does not call it again
+    rerun = _run(src, out, ["b.fail=true"])
+    assert statuses(rerun) == {"input": "cached", "a": "cached", "b": "failed (cached)", "g": "cached", "c": "cached"}
+    assert toy_stages.CALLS["b"] == 1
+    assert json.loads((out / "summary.json").read_text())["fallback.error"] == summary["fallback.error"]
     # a rerun of the last stage alone takes g from the cache; the status follows the fallback chain
     again = _run(src, out, ["b.fail=true", "c.interrupt=false"], only="c", force=True)
     assert statuses(again) == {"input": "cached", "a": "cached", "g": "cached", "c": "computed"}
