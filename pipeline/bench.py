@@ -300,6 +300,9 @@ class _Track:
         self.rows.append(row)
         self.current = None
 
+    def fallback(self, name, exc):
+        self.current = None  # the grid mesher takes over; the run goes on
+
 
 def _reset_peak() -> str:
     try:

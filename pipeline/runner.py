@@ -81,7 +81,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     """Run (or reuse) every stage up to ``until`` (or just ``only``) for ``source`` into ``out``.
 
     ``config`` is the validated effective configuration (pipeline.config.load). ``hooks`` may have
-    ``start(name)`` and ``end(row)`` methods (progress display). The input is read and validated
+    ``start(name)``, ``end(row)`` and ``fallback(name, exc)`` methods (progress display). The input is read and validated
     before anything is written, so a refused input leaves no folder behind. A full run (no
     ``until``/``only``) ends with ``report.html``, also when a stage fails.
     """
@@ -126,6 +126,11 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                      and registry.FALLBACK_REPLACES[-1] in {s.name for s in chosen})
     runnable = set(runnable)
     stages_ = list(chosen)
+
+    def grid_chain():
+        """The stages still to run once the grid mesher stands in for the polycube route."""
+        return [s for s in registry.with_fallback(tuple(chosen)) if s.name not in {r.name for r in rows}]
+
     index = 0
     while index < len(stages_):
         stage = stages_[index]
@@ -141,8 +146,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                     and cache.read_manifest(out / _folder(registry.FALLBACK)) is not None):
                 # a rerun of a later stage of a run that fell back: the grid mesher's chain, from the cache
                 fallback = _earlier_fallback(out, stage.name)
-                stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
-                index = 0
+                stages_, index = grid_chain(), 0
                 continue
             if state != "fresh":
                 raise ConfigError(
@@ -165,8 +169,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                         "fallback.type": known["type"]}
             rows.append(StageRow(stage.name, "failed (cached)", known["wall_s"], folder))
             runnable.add(registry.FALLBACK.name)
-            stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
-            index = 0
+            stages_, index = grid_chain(), 0
             continue
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
@@ -182,10 +185,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                 wall = time.perf_counter() - t0
                 _remember_failure(folder, key, exc, wall)
                 rows.append(StageRow(stage.name, "failed", wall, folder))
-                hooks.fallback(stage.name, exc)
+                getattr(hooks, "fallback", lambda *_: None)(stage.name, exc)  # optional hook
                 runnable.add(registry.FALLBACK.name)
-                stages_ = [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done(rows)]
-                index = 0
+                stages_, index = grid_chain(), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
             write_summary(out, rows, failure={**(fallback or {}), **failure})
@@ -222,11 +224,6 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     if full_run:
         report.write_report(out, rows=rows)
     return RunResult(out=out, rows=rows)
-
-
-def done(rows) -> set:
-    """Names of the stages in ``rows`` (computed or cached)."""
-    return {r.name for r in rows}
 
 
 def _failure_file(folder) -> Path:
@@ -270,10 +267,9 @@ def _earlier_fallback(out, stage_name) -> dict:
 def _folder(stage) -> str:
     """``NN_stage``; the grid mesher takes the number of the last stage it replaces (mapback's), so the
     stages after it keep theirs."""
-    if stage is registry.FALLBACK:
-        names = [s.name for s in registry.stages()]
-        return folder_name(names.index(registry.FALLBACK_REPLACES[-1]) + 1, stage.name)
-    return folder_name([s.name for s in registry.stages()].index(stage.name) + 1, stage.name)
+    names = [s.name for s in registry.stages()]
+    position = names.index(registry.FALLBACK_REPLACES[-1] if stage is registry.FALLBACK else stage.name)
+    return folder_name(position + 1, stage.name)
 
 
 def write_summary(out, rows, failure=None):
@@ -323,7 +319,4 @@ class _NoHooks:
         pass
 
     def end(self, row):
-        pass
-
-    def fallback(self, name, exc):
         pass
