@@ -209,3 +209,38 @@ def test_real_pipeline_on_a_two_worker_local_cluster(tmp_path):
     again = _by(bench.run_bench([d], **kw))
     assert again["cube", "single"]["stages_cached"] == 2 and again["cube", "single"]["stages_computed"] == 0
     assert again["slab", "single"]["stages_computed"] == 0 and not again["open", "single"]["success"]
+
+
+@dataclass(frozen=True)
+class Grid:
+    n_hex: int
+
+
+def toy_grid(V):
+    """Stand-in for the grid mesher: an 'L' the final stage accepts."""
+    return R(L=np.ones(len(V), dtype=np.int8), metrics=Grid(int(len(V))))
+
+
+def toy_final(V, L):
+    return R(L=L, metrics=PostM(Hex(int(len(V)), 0.2 + 0.1 * L.max(), 0.8, 0, 2, 0.01)))
+
+
+def test_runs_that_fall_back_are_reported_as_such(monkeypatch, models, tmp_path):
+    """The hard model without repair fails at 'post'; the grid stand-in meshes it, and the tables keep
+    it apart from the runs that went through the polycube."""
+    _toy_registry(monkeypatch)
+    stages = registry.ALL_STAGES + (registry.Stage("final", "test_bench", "toy_final", {"V": "input.V", "L": "post.L"}),)
+    monkeypatch.setattr(registry, "ALL_STAGES", stages)
+    monkeypatch.setattr(registry, "FALLBACK", registry.Stage("grid", "test_bench", "toy_grid", {"V": "input.V"}))
+    monkeypatch.setattr(registry, "FALLBACK_REPLACES", ("post",))
+    out = tmp_path / "bench"
+    res = bench.run_bench([models], out=out, workers=0)
+    by = _by(res)
+    hard_off = by["hard", "off"]
+    assert hard_off["success"] and hard_off["summary"]["fallback.stage"] == "post"
+    assert "fallback.stage" not in by["hard", "on"]["summary"]
+    md = (out / "RESULTS.md").read_text()
+    assert "grid fallback (post failed)" in md
+    assert "| meshed through the polycube | 2/3 (67 %) | 1/3 (33 %) |" in md
+    assert "| meshed by the grid fallback | 0/3 | 1/3 |" in md
+    assert "**hard**: the polycube route succeeds only with repair on (repair off: `post` failed" in md
