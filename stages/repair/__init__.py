@@ -32,7 +32,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 8
+VERSION = 9
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -203,7 +203,12 @@ def improves(axes_before, axes_after, flips_before, flips_after, valid_before, v
 
 
 def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
-    faces = [np.asarray(f, dtype=np.int32) for _, f, _ in out.steps]
+    # a step's faces are those that still carry its wall label at the end: a higher step, a later round
+    # or a tied-face release can take a band's faces back, and a step left with none is not reported
+    steps = [(s, np.asarray(f, dtype=np.int32), r) for s, f, r in out.steps]
+    steps = [(s, f[out.L[f] == s.label], r) for s, f, r in steps]
+    steps = [(s, f, r) for s, f, r in steps if len(f)]
+    faces = [f for _, f, _ in steps]
     ptr = np.zeros(len(faces) + 1, dtype=np.int32)
     ptr[1:] = np.cumsum([len(f) for f in faces])
     metrics = RepairMetrics(
@@ -231,10 +236,10 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
         L=np.ascontiguousarray(out.L, dtype=np.int8),
         step_faces=np.concatenate(faces).astype(np.int32) if faces else np.zeros(0, np.int32),
         step_ptr=ptr,
-        step_axis=np.array([s.axis for s, _, _ in out.steps], dtype=np.int8),
-        step_label=np.array([s.label for s, _, _ in out.steps], dtype=np.int8),
-        step_height=np.array([s.height for s, _, _ in out.steps], dtype=np.float64),
-        step_round=np.array([r for _, _, r in out.steps], dtype=np.int32),
+        step_axis=np.array([s.axis for s, _, _ in steps], dtype=np.int8),
+        step_label=np.array([s.label for s, _, _ in steps], dtype=np.int8),
+        step_height=np.array([s.height for s, _, _ in steps], dtype=np.float64),
+        step_round=np.array([r for _, _, r in steps], dtype=np.int32),
         metrics=metrics,
     )
 

@@ -65,6 +65,7 @@ def test_ring_and_tray_get_one_step(shape, charts_before):  # T3, T4
     assert m.infeasible_axes_before == [2]  # ... but infeasible in Z only
     assert m.infeasible_axes_after == [] and m.converged
     assert m.steps_inserted == 1 and r.step_axis.tolist() == [2]
+    assert_steps_hold_their_faces(r)
     band = r.step_faces
     assert (r.L[band] == r.step_label[0]).all() and (L[band] == 4).all()  # cut into the +Z ramp
     # the new wall is perpendicular to Z and to the ring where it crosses it (its normal runs along the ring)
@@ -105,6 +106,14 @@ def test_one_round_is_not_enough_for_the_screw():
     m = r.metrics
     assert m.infeasible_axes_after == [2] and not m.converged and m.steps_inserted >= 2
     assert m.quick_polycube_flipped_axes[2] > 0.01 * len(F)
+    assert_steps_hold_their_faces(r)
+
+
+def assert_steps_hold_their_faces(r):
+    """Every reported step has faces, and they all carry its wall label in the result."""
+    assert len(r.step_axis) == r.metrics.steps_inserted and (np.diff(r.step_ptr) > 0).all()
+    for a, b, lab in zip(r.step_ptr[:-1], r.step_ptr[1:], r.step_label):
+        assert (r.L[r.step_faces[a:b]] == lab).all()
 
 
 @pytest.mark.xfail(strict=True, reason="open: the screw ends feasible in every LP but strictly invalid (a 1-face "
@@ -313,3 +322,23 @@ def test_repair_on_a_real_torus_never_makes_it_worse(surfaces_dir):
         assert m.labeling.valid
     if m.reverted:
         assert np.array_equal(r.L, lab.L) and m.steps_inserted == 0
+
+
+def test_steps_whose_faces_were_taken_back_are_not_reported(ring):
+    """A later step, round or tied-face release can relabel a band's faces: the result lists a step only
+    with the faces that still carry its wall label, and drops a step left with none."""
+    from stages.repair import _loop, _result
+    from stages.repair._bands import Step
+
+    X, F, L, _ = ring
+    report = check_labeling(X, F, L)
+    out = _loop.Outcome(L=L.copy(), L_input=L.copy())
+    top = np.flatnonzero(L == 4)[:6]
+    out.L[top[:3]] = 0                       # the first step keeps 3 of its faces ...
+    first = Step((top,), 2, 0, 0.5, 0, 1.0)
+    gone = Step((top[3:],), 2, 1, 0.2, 0, 1.0)  # ... the second none (its faces are +Z again)
+    out.steps = [(first, top, 0), (gone, top[3:], 1)]
+    r = _result(out, L, report, (0, 0, [0, 0, 0]), True, False)
+    assert r.metrics.steps_inserted == 1 and r.step_ptr.tolist() == [0, 3]
+    assert r.step_faces.tolist() == top[:3].tolist() and r.step_label.tolist() == [0]
+    assert_steps_hold_their_faces(r)
