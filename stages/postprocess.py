@@ -176,8 +176,8 @@ def postprocess(
         raise StageFailedError(
             f"postprocess: {q.inverted} of {q.count} hexes remain inverted (scaled Jacobian <= 0, min "
             f"{q.min_scaled_jacobian:.3g}) after untangling and smoothing, so the hex mesh is not usable. "
-            "The polycube map folds there (see 06_voxelize inverted_tets and 07_mapback n_inverted); set "
-            "postprocess.allow_inverted = true to write it anyway for inspection."
+            "The raw mesh folds there (its n_inverted: 07_mapback for a polycube mesh, 07_gridmesh for the "
+            "grid fallback); set postprocess.allow_inverted = true to write it anyway for inspection."
         )
     metrics = PostprocessMetrics(
         hex=best["quality"],
