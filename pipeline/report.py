@@ -68,7 +68,7 @@ def write_report(out, *, stages=None, rows=None) -> Path:
 
     if stages is None:
         stages = registry.names()
-    fell_back = _read_fallback(out)
+    fell_back = reports.read_fallback(out)
     if fell_back:  # the grid mesher stood in for the polycube route
         stages = [s.name for s in registry.with_fallback(tuple(s for s in registry.stages() if s.name in stages))]
     expected = ["input", *stages]
@@ -159,19 +159,6 @@ def _read_failure(out):
             return {"stage": data["failed.stage"], "error": data.get("failed.type", ""),
                     "message": data.get("failed.error", "")}
     return None
-
-
-def _read_fallback(out):
-    """``{"stage", "type", "error"}`` of the polycube-route failure after which the run fell back to the
-    grid mesher (``fallback.*`` keys of ``summary.json``), or None."""
-    try:
-        data = json.loads((Path(out) / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(data, dict) or "fallback.used" not in data:
-        return None
-    return {"stage": data.get("fallback.stage", ""), "type": data.get("fallback.type", ""),
-            "error": data.get("fallback.error", "")}
 
 
 def _model_name(out, found):
@@ -306,8 +293,8 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
     if fell_back:
         cls = "warn" if cls == "ok" else cls
         title += " (grid fallback)"
-        text += (f"<br>Stage <b>{_e(fell_back['stage'])}</b> failed (<code>{_e(fell_back['type'])}</code> "
-                 f"{_e(fell_back['error'])}), so the volume was meshed by the grid-based fallback (gridmesh) "
+        text += (f"<br>Stage <b>{_e(fell_back.get('fallback.stage', ''))}</b> failed (<code>"
+                 f"{_e(fell_back.get('fallback.type', ''))}</code> {_e(fell_back.get('fallback.error', ''))}), so the volume was meshed by the grid-based fallback (gridmesh) "
                  "instead of the polycube; <code>pipeline.fallback = \"none\"</code> stops there instead.")
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>

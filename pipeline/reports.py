@@ -44,6 +44,18 @@ KEY_METRICS = (
 )
 
 
+def read_fallback(out) -> dict:
+    """The ``fallback.*`` entries of a run folder's ``summary.json``: empty unless its run fell back to
+    the grid mesher (``fallback.used``, ``fallback.stage``, ``fallback.type``, ``fallback.error``)."""
+    try:
+        data = json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(data, dict) or "fallback.used" not in data:
+        return {}
+    return {k: v for k, v in data.items() if k.startswith("fallback.")}
+
+
 def key_metrics(flat: dict) -> str:
     parts = []
     for k in KEY_METRICS:

@@ -247,20 +247,9 @@ def _known_failure(folder, key):
     return data if isinstance(data, dict) and data.get("key") == key else None
 
 
-def _summary_fallback(out) -> dict:
-    """The ``fallback.*`` entries of the run folder's ``summary.json`` (empty unless its run fell back)."""
-    import json
-
-    try:
-        old = json.loads((Path(out) / "summary.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    return {k: v for k, v in old.items() if k.startswith("fallback.")} if isinstance(old, dict) else {}
-
-
 def _earlier_fallback(out, stage_name) -> dict:
     """The ``fallback.*`` entries of the run that fell back, for a rerun of a later stage."""
-    return _summary_fallback(out) or {"fallback.used": "grid", "fallback.stage": stage_name,
+    return reports.read_fallback(out) or {"fallback.used": "grid", "fallback.stage": stage_name,
                                       "fallback.error": "(an earlier run)", "fallback.type": ""}
 
 
@@ -295,7 +284,7 @@ def status(out, config):
     rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
     broken = False
     chain = registry.stages()
-    if _summary_fallback(out):
+    if reports.read_fallback(out):
         chain = registry.with_fallback(chain)  # the last run fell back to the grid mesher
     for stage in chain:
         folder = out / _folder(stage)

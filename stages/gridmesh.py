@@ -2,11 +2,11 @@
 
 Cells of a regular grid whose centres lie inside the surface are kept, then made *well-composed*
 (every 2x2x2 block of cells has face-connected filled and empty parts, so the cell set's boundary is a
-2-manifold) by removing cells; the boundary points of the cell set move along their normals onto the
-surface. The postprocess stage then pads (pillows), releases folds, untangles and smooths as it does for
-a polycube mesh. Hexes are axis-aligned inside, so only the padding layer and
-its neighbours are distorted; sharp features that are not grid-aligned are only as good as the
-postprocess's feature projection makes them.
+2-manifold) by removing cells; each boundary point of the cell set goes along its normal onto the
+surface, and one padding hex per boundary quad joins it to an inner copy under the surface. The
+postprocess stage then releases folds, untangles and smooths as it does for a polycube mesh. Interior
+hexes are exact cubes, so only the padding layer and its neighbours are distorted; sharp features that
+are not grid-aligned are rounded, and parts thinner than a cell are lost.
 
 References: Schneiders 1996 (grid-based hex meshing); Mitchell & Tautges 1995 (pillowing);
 Latecki 1997 (well-composed sets).
@@ -51,7 +51,7 @@ class GridResult:
 
 def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float = 0.0, layer: float = 0.3,
              max_cells: int = 20_000_000) -> GridResult:
-    """All-hex mesh of the volume of the tet mesh (X, T) from a regular grid plus one padding layer.
+    """All-hex mesh of the volume bounded by F from a regular grid plus one padding layer.
 
     Parameters
     ----------
