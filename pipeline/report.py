@@ -80,7 +80,10 @@ def write_report(out, *, stages=None, rows=None) -> Path:
         stale = {name for name, folder in found if int(folder.name[:2]) > cutoff}
         found_live = [(n, f) for n, f in found if n not in stale]
     else:
-        stale, found_live = set(), found
+        # a folder of a stage this run does not have (the grid fallback's, left by an earlier run that
+        # fell back, or the polycube route's after one) is not part of its outcome
+        stale = {name for name, _ in found if name not in expected}
+        found_live = [(n, f) for n, f in found if n not in stale]
     summary = {}
     for _, folder in found_live:
         m = dict(reports.read_metrics(folder))

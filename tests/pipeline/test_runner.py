@@ -157,7 +157,7 @@ def test_failing_stage_falls_back_and_the_run_goes_on(toy_fallback):
     assert summary["fallback.stage"] == "b" and summary["fallback.type"] == "StageFailedError"
     assert "b cannot do it" in summary["fallback.error"] and "failed.stage" not in summary
     V = pipeline_io.load_input(str(src)).V
-    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * V)  # c ran on g's output
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * (V + 0.5))  # c ran on g's output
     assert "grid fallback" in (out / "report.html").read_text()
     # a plain rerun knows that b fails on these inputs and does not call it again
     rerun = _run(src, out, ["b.fail=true"])
@@ -169,6 +169,12 @@ def test_failing_stage_falls_back_and_the_run_goes_on(toy_fallback):
     assert statuses(again) == {"input": "cached", "a": "cached", "g": "cached", "c": "computed"}
     assert toy_stages.FALLBACK_CALLS["g"] == 1
     assert [name for name, _, _ in runner.status(out, config.load(None, ["b.fail=true"]))] == ["input", "a", "g", "c"]
+    # once b succeeds the run takes the normal route again; the leftover g folder is not part of it
+    normal = _run(src, out)
+    assert statuses(normal) == {"input": "cached", "a": "cached", "b": "computed", "c": "computed"}
+    page = (out / "report.html").read_text()
+    assert "grid fallback" not in page and "Success" in page
+    assert "fallback.used" not in json.loads((out / "summary.json").read_text())
 
 
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):

@@ -47,7 +47,7 @@ def stage_c(Xb, *, interrupt: bool = False):
     return RB(Xb=Xb * 2, metrics=M(float(Xb.sum())))
 
 
-def stage_g(V, *, shift: float = 0.0):
+def stage_g(V, *, shift: float = 0.5):
     """Stand-in for the grid mesher: gives c its input when b fails."""
     FALLBACK_CALLS["g"] += 1
     return RB(Xb=V + shift, metrics=M(float(shift)))
