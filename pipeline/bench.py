@@ -338,8 +338,8 @@ def _record(job, failure, t0, peak, rows) -> dict:
         "failure": None if failure is None else f"{failure['error']}: {failure['message']}",
         "peak_rss_mb": round(peak[0], 1), "peak_rss_method": peak[1],
         "wall_s": round(time.perf_counter() - t0, 3),
-        "stages_cached": sum(r.status == "cached" for r in rows),
-        "stages_computed": sum(r.status != "cached" for r in rows),
+        "stages_cached": sum("cached" in r.status for r in rows),
+        "stages_computed": sum("cached" not in r.status for r in rows),
         "summary": summary,
     }
 

@@ -224,9 +224,9 @@ def _timing_table(console, result):
         table.add_column(col)
     total = 0.0
     for r in result.rows:
-        total += r.wall_s if r.status != "cached" else 0.0
+        total += 0.0 if "cached" in r.status else r.wall_s
         table.add_row(r.name, r.status, f"{r.wall_s:.2f}", reports.key_metrics(r.metrics))
-    hits = sum(r.status == "cached" for r in result.rows)
+    hits = sum("cached" in r.status for r in result.rows)
     table.caption = f"{hits}/{len(result.rows)} stages from cache; {total:.1f} s computed this run"
     console.print(table)
 
