@@ -241,7 +241,8 @@ def run_task(job: dict, cfg: dict, *, upstream: dict | None = None) -> dict:
                    "message": str(exc)}
     peak = (_peak_mb(method), method)
     if failure is not None and run.is_dir():
-        runner.write_summary(run, track.rows)   # this run's completed stages, not an older run's
+        # this run's completed stages (and its fallback), not an older run's
+        runner.write_summary(run, track.rows, failure=track.fallback_info)
         write_json(run / report.FAILURE, failure)
     elif failure is None:
         (run / report.FAILURE).unlink(missing_ok=True)
@@ -292,6 +293,7 @@ class _Track:
     def __init__(self):
         self.current = None
         self.rows = []
+        self.fallback_info = None  # the fallback.* entries once the run fell back to the grid mesher
 
     def start(self, name):
         self.current = name
@@ -300,8 +302,9 @@ class _Track:
         self.rows.append(row)
         self.current = None
 
-    def fallback(self, name, exc):
+    def fallback(self, name, info):
         self.current = None  # the grid mesher takes over; the run goes on
+        self.fallback_info = dict(info)
 
 
 def _reset_peak() -> str:

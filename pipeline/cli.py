@@ -202,12 +202,13 @@ class _ProgressHooks:
             self.tasks[row.name] = self.progress.add_task(row.name, total=1)
         self.progress.update(self.tasks[row.name], completed=1, description=f"{row.name} ({row.status})")
 
-    def fallback(self, name, exc):
+    def fallback(self, name, info):
         if name in self.tasks and self.progress:
             self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: grid fallback)")
         if not self.quiet:
-            self.console.print(f"[yellow]{name} failed[/yellow] ({type(exc).__name__}: {str(exc)[:200]}); "
-                               "meshing with the grid-based fallback (pipeline.fallback = \"none\" stops here).")
+            self.console.print(f"[yellow]{name} failed[/yellow] ({info['fallback.type']}: "
+                               f"{info['fallback.error'][:200]}); meshing with the grid-based fallback "
+                               "(pipeline.fallback = \"none\" stops here).")
 
     def close(self):
         if self.progress:

@@ -81,7 +81,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     """Run (or reuse) every stage up to ``until`` (or just ``only``) for ``source`` into ``out``.
 
     ``config`` is the validated effective configuration (pipeline.config.load). ``hooks`` may have
-    ``start(name)``, ``end(row)`` and ``fallback(name, exc)`` methods (progress display). The input is read and validated
+    ``start(name)``, ``end(row)`` and ``fallback(name, info)`` (``info``: the ``fallback.*`` entries) methods (progress display). The input is read and validated
     before anything is written, so a refused input leaves no folder behind. A full run (no
     ``until``/``only``) ends with ``report.html``, also when a stage fails.
     """
@@ -168,6 +168,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": known["error"],
                         "fallback.type": known["type"]}
             rows.append(StageRow(stage.name, "failed (cached)", known["wall_s"], folder))
+            getattr(hooks, "fallback", lambda *_: None)(stage.name, fallback)  # optional hook
             runnable.add(registry.FALLBACK.name)
             stages_, index = grid_chain(), 0
             continue
@@ -185,7 +186,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                 wall = time.perf_counter() - t0
                 _remember_failure(folder, key, exc, wall)
                 rows.append(StageRow(stage.name, "failed", wall, folder))
-                getattr(hooks, "fallback", lambda *_: None)(stage.name, exc)  # optional hook
+                getattr(hooks, "fallback", lambda *_: None)(stage.name, fallback)  # optional hook
                 runnable.add(registry.FALLBACK.name)
                 stages_, index = grid_chain(), 0
                 continue

@@ -221,18 +221,27 @@ def toy_grid(V):
     return R(L=np.ones(len(V), dtype=np.int8), metrics=Grid(int(len(V))))
 
 
+FINAL_FAILS = {"on": False}
+
+
 def toy_final(V, L):
+    if FINAL_FAILS["on"] and L.max() == 1:
+        raise StageFailedError("the grid mesh of the toy is inverted.")
     return R(L=L, metrics=PostM(Hex(int(len(V)), 0.2 + 0.1 * L.max(), 0.8, 0, 2, 0.01)))
 
 
-def test_runs_that_fall_back_are_reported_as_such(monkeypatch, models, tmp_path):
-    """The hard model without repair fails at 'post'; the grid stand-in meshes it, and the tables keep
-    it apart from the runs that went through the polycube."""
+def _toy_fallback_registry(monkeypatch):
     _toy_registry(monkeypatch)
     stages = registry.ALL_STAGES + (registry.Stage("final", "test_bench", "toy_final", {"V": "input.V", "L": "post.L"}),)
     monkeypatch.setattr(registry, "ALL_STAGES", stages)
     monkeypatch.setattr(registry, "FALLBACK", registry.Stage("grid", "test_bench", "toy_grid", {"V": "input.V"}))
     monkeypatch.setattr(registry, "FALLBACK_REPLACES", ("post",))
+
+
+def test_runs_that_fall_back_are_reported_as_such(monkeypatch, models, tmp_path):
+    """The hard model without repair fails at 'post'; the grid stand-in meshes it, and the tables keep
+    it apart from the runs that went through the polycube."""
+    _toy_fallback_registry(monkeypatch)
     out = tmp_path / "bench"
     res = bench.run_bench([models], out=out, workers=0)
     by = _by(res)
@@ -244,3 +253,15 @@ def test_runs_that_fall_back_are_reported_as_such(monkeypatch, models, tmp_path)
     assert "| meshed through the polycube | 2/3 (67 %) | 1/3 (33 %) |" in md
     assert "| meshed by the grid fallback | 0/3 | 1/3 |" in md
     assert "**hard**: the polycube route succeeds only with repair on (repair off: `post` failed" in md
+
+
+def test_a_run_that_falls_back_and_then_fails_keeps_both_in_its_summary(monkeypatch, models, tmp_path):
+    _toy_fallback_registry(monkeypatch)
+    monkeypatch.setitem(FINAL_FAILS, "on", True)
+    res = bench.run_bench([models], out=tmp_path / "bench", workers=0)
+    hard_off = _by(res)["hard", "off"]
+    assert not hard_off["success"] and hard_off["failed_stage"] == "final"
+    summary = json.loads((tmp_path / "bench" / "hard" / "repair_off" / "summary.json").read_text())
+    assert summary["fallback.stage"] == "post" and "Xp is inverted" in summary["fallback.error"]
+    page = (tmp_path / "bench" / "hard" / "repair_off" / "report.html").read_text()
+    assert "Failed at final (grid fallback)" in page
