@@ -81,9 +81,11 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     """Run (or reuse) every stage up to ``until`` (or just ``only``) for ``source`` into ``out``.
 
     ``config`` is the validated effective configuration (pipeline.config.load). ``hooks`` may have
-    ``start(name)``, ``end(row)`` and ``fallback(name, info)`` (``info``: the ``fallback.*`` entries) methods (progress display). The input is read and validated
-    before anything is written, so a refused input leaves no folder behind. A full run (no
-    ``until``/``only``) ends with ``report.html``, also when a stage fails.
+    ``start(name)``, ``end(row)`` and ``fallback(name, info)`` methods (progress display; ``info`` holds
+    the ``fallback.*`` entries). The input is read and validated before anything is written, so a
+    refused input leaves no folder behind. A full run (no ``until``/``only``) ends with
+    ``report.html``, also when a stage fails. When polycube, voxelize or mapback fails and
+    ``config["pipeline"]["fallback"] == "grid"``, the grid mesher (registry.FALLBACK) stands in for them.
     """
     hooks = hooks or _NoHooks()
     chosen, runnable = plan(until, only)

@@ -91,13 +91,15 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
     n = np.ceil((hi - lo) / h).astype(np.int64) + 1
     if np.prod(n) > max_cells:
-        raise StageFailedError(f"the grid of cell size {h:.4g} has {int(np.prod(n))} cells, over max_cells = {max_cells}.")
+        raise StageFailedError(f"the grid of cell size {h:.4g} has {int(np.prod(n))} cells, over "
+                               f"max_cells = {max_cells}.")
     # centred: a lattice through the bbox corner puts the axis-aligned faces there exactly on lattice
     # planes, and the points on them cannot move to the features (hexme_i02o_m2, i04, i10: 2-21 hexes
     # stay inverted, none with the centred lattice)
     origin = 0.5 * (lo + hi) - 0.5 * h * n
     F64 = F.astype(np.int64)
-    centres = origin + h * (np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3) + 0.5)
+    index = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
+    centres = origin + h * (index + 0.5)
     sd, _, _, _ = igl.signed_distance(centres, X, F64, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
     cells = (sd <= -depth * h).reshape(tuple(n))
     n_before = int(cells.sum())

@@ -232,8 +232,8 @@ def toy_final(V, L):
 
 def _toy_fallback_registry(monkeypatch):
     _toy_registry(monkeypatch)
-    stages = registry.ALL_STAGES + (registry.Stage("final", "test_bench", "toy_final", {"V": "input.V", "L": "post.L"}),)
-    monkeypatch.setattr(registry, "ALL_STAGES", stages)
+    final = registry.Stage("final", "test_bench", "toy_final", {"V": "input.V", "L": "post.L"})
+    monkeypatch.setattr(registry, "ALL_STAGES", registry.ALL_STAGES + (final,))
     monkeypatch.setattr(registry, "FALLBACK", registry.Stage("grid", "test_bench", "toy_grid", {"V": "input.V"}))
     monkeypatch.setattr(registry, "FALLBACK_REPLACES", ("post",))
 
