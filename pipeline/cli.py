@@ -60,6 +60,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     args = _parser().parse_args(argv)
     from rich.console import Console
+    from rich.markup import escape  # messages name tables as [label]: not rich markup
 
     err = Console(stderr=True)
     from stages.mesh.errors import HexcubeError, InvalidLabelingError, InvalidMeshError
@@ -71,13 +72,13 @@ def main(argv=None) -> int:
             warnings.simplefilter("always", CacheWarning)
             return _COMMANDS[args.command](args)
     except ConfigError as exc:
-        err.print(f"[bold red]hexcube: configuration error:[/] {exc}", highlight=False, soft_wrap=True)
+        err.print(f"[bold red]hexcube: configuration error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return EXIT_USAGE
     except (InvalidMeshError, InvalidLabelingError) as exc:
-        err.print(f"[bold red]hexcube: invalid input:[/] {exc}", highlight=False, soft_wrap=True)
+        err.print(f"[bold red]hexcube: invalid input:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return EXIT_INPUT
     except HexcubeError as exc:
-        err.print(f"[bold red]hexcube: failed:[/] {exc}", highlight=False, soft_wrap=True)
+        err.print(f"[bold red]hexcube: failed:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return EXIT_FAILED
     except KeyboardInterrupt:
         err.print("[bold yellow]hexcube: interrupted[/]; completed stages are kept, rerun to resume.", soft_wrap=True)
@@ -206,8 +207,10 @@ class _ProgressHooks:
         if name in self.tasks and self.progress:
             self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: grid fallback)")
         if not self.quiet:
+            from rich.markup import escape
+
             self.console.print(f"[yellow]{name} failed[/yellow] ({info['fallback.type']}: "
-                               f"{info['fallback.error'][:200]}); meshing with the grid-based fallback "
+                               f"{escape(info['fallback.error'][:200])}); meshing with the grid-based fallback "
                                "(pipeline.fallback = \"none\" stops here).")
 
     def close(self):

@@ -73,3 +73,12 @@ def test_override_wins_and_show_round_trips(tmp_path):
     assert cfg["a"]["scale"] == 3.0
     text = config.to_toml(cfg)
     assert config.load(write(tmp_path, text)) == cfg
+
+
+def test_cli_error_messages_keep_the_table_name(capsys):
+    """The CLI prints errors through rich; ``[b]`` in a message is text, not markup (it was swallowed)."""
+    from pipeline import cli
+
+    assert cli.main(["config", "show", "--set", "b.ofset=1"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "unknown key 'ofset' in [b]; did you mean 'offset'?" in err
