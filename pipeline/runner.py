@@ -133,6 +133,13 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         """The stages still to run once the grid mesher stands in for the polycube route."""
         return [s for s in registry.with_fallback(tuple(chosen)) if s.name not in {r.name for r in rows}]
 
+    def fall_back(row):
+        """Record the failed stage's ``row``, tell the hooks, and return the grid chain to run on."""
+        rows.append(row)
+        getattr(hooks, "fallback", lambda *_: None)(row.name, fallback)  # optional hook
+        runnable.add(registry.FALLBACK.name)
+        return grid_chain()
+
     index = 0
     while index < len(stages_):
         stage = stages_[index]
@@ -143,8 +150,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         folder = out / _folder(stage)
         state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
+        can_fall_back = may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES
         if not recompute:
-            if (state != "fresh" and may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES
+            if (state != "fresh" and can_fall_back
                     and cache.read_manifest(out / _folder(registry.FALLBACK)) is not None):
                 # a rerun of a later stage of a run that fell back: the grid mesher's chain, from the cache
                 fallback = _earlier_fallback(out, stage.name)
@@ -164,15 +172,10 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             continue
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
-        known = _known_failure(folder, key) if (may_fall_back and fallback is None and not force
-                                                and stage.name in registry.FALLBACK_REPLACES) else None
+        known = _known_failure(folder, key) if can_fall_back and not force else None
         if known is not None:  # this stage failed on these very inputs before: straight to the fallback
-            fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": known["error"],
-                        "fallback.type": known["type"]}
-            rows.append(StageRow(stage.name, "failed (cached)", known["wall_s"], folder))
-            getattr(hooks, "fallback", lambda *_: None)(stage.name, fallback)  # optional hook
-            runnable.add(registry.FALLBACK.name)
-            stages_, index = grid_chain(), 0
+            fallback = _fallback_info(stage.name, known["type"], known["error"])
+            stages_, index = fall_back(StageRow(stage.name, "failed (cached)", known["wall_s"], folder)), 0
             continue
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
@@ -181,16 +184,12 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             result = stage.func(**kwargs, **params)
         except HexcubeError as exc:
             failure = {"failed.stage": stage.name, "failed.error": str(exc), "failed.type": type(exc).__name__}
-            if may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES:
+            if can_fall_back:
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
-                fallback = {"fallback.used": "grid", "fallback.stage": stage.name, "fallback.error": str(exc),
-                            "fallback.type": type(exc).__name__}
+                fallback = _fallback_info(stage.name, type(exc).__name__, str(exc))
                 wall = time.perf_counter() - t0
                 _remember_failure(folder, key, exc, wall)
-                rows.append(StageRow(stage.name, "failed", wall, folder))
-                getattr(hooks, "fallback", lambda *_: None)(stage.name, fallback)  # optional hook
-                runnable.add(registry.FALLBACK.name)
-                stages_, index = grid_chain(), 0
+                stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
             write_summary(out, rows, failure={**(fallback or {}), **failure})
@@ -250,10 +249,15 @@ def _known_failure(folder, key):
     return data if isinstance(data, dict) and data.get("key") == key else None
 
 
+def _fallback_info(stage_name, error_type, error) -> dict:
+    """The ``fallback.*`` entries of a run in which ``stage_name`` failed and the grid mesher took over."""
+    return {"fallback.used": "grid", "fallback.stage": stage_name, "fallback.error": error,
+            "fallback.type": error_type}
+
+
 def _earlier_fallback(out, stage_name) -> dict:
     """The ``fallback.*`` entries of the run that fell back, for a rerun of a later stage."""
-    return reports.read_fallback(out) or {"fallback.used": "grid", "fallback.stage": stage_name,
-                                      "fallback.error": "(an earlier run)", "fallback.type": ""}
+    return reports.read_fallback(out) or _fallback_info(stage_name, "", "(an earlier run)")
 
 
 def _folder(stage) -> str:
