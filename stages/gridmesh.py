@@ -139,7 +139,7 @@ def _surface_points(P, Q, on, X, F64, *, max_distance):
     O, N = P[on], point_normals(P, Q, len(P))[on]
     tree = igl.AABB()
     tree.init(X, F64)
-    _, _, C = igl.point_mesh_squared_distance(O, X, F64)
+    _, _, C = tree.squared_distance(X, F64, O)  # the closest points, from the same tree as the rays
     best = np.full(len(on), np.inf)
     for sign in (1.0, -1.0):
         face, t, _ = tree.intersect_ray_first(X, F64, O, sign * N)
