@@ -78,9 +78,10 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
 
     for _ in range(slides):
         # only the neighbourhood of the folds moves: its surface points slide, its interior points follow
-        slide = on_surface & _near(H, folded, rings)
+        near = _near(H, folded, rings)
+        slide = on_surface & near
         ids = np.flatnonzero(slide)
-        interior = np.flatnonzero(~on_surface & _near(H, folded, rings + 2))
+        interior = np.flatnonzero(~on_surface & _grow(H, near.copy(), 2))
         moving = slide.copy()
         moving[interior] = True
         T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
@@ -111,6 +112,11 @@ def _near(H, bad, rings):
     """(nP,) bool points of the hexes ``bad`` and of ``rings`` hex rings around them."""
     near = np.zeros(int(H.max()) + 1, dtype=bool)
     near[H[bad].ravel()] = True
+    return _grow(H, near, rings)
+
+
+def _grow(H, near, rings):
+    """``near`` (nP,) bool grown in place by ``rings`` hex rings."""
     for _ in range(rings):
         near[H[near[H].any(axis=1)].ravel()] = True
     return near
