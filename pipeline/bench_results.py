@@ -170,6 +170,11 @@ def results_markdown(rows, meta, plots) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _through_polycube(r) -> bool:
+    """The run meshed, and not through the grid fallback."""
+    return bool(r["success"] and not r.get("fallback"))
+
+
 def _comparison(rows) -> list[str]:
     by = {(r["model"], r["mode"]): r for r in rows}
     models = list(dict.fromkeys(r["model"] for r in rows))
@@ -177,7 +182,7 @@ def _comparison(rows) -> list[str]:
     for mode in ("on", "off"):
         rs = [by[(m, mode)] for m in models if (m, mode) in by]
         ok = [r for r in rs if r["success"]]
-        polycube = [r for r in ok if not r.get("fallback")]
+        polycube = [r for r in rs if _through_polycube(r)]
         sj = [r["mean_sj"] for r in ok if r.get("mean_sj") is not None]
         mins = [r["min_sj"] for r in ok if r.get("min_sj") is not None]
         inv = [r["inverted_hexes"] for r in ok if r.get("inverted_hexes") is not None]
@@ -189,8 +194,8 @@ def _comparison(rows) -> list[str]:
             _fmt(min(mins)) if mins else "\u2013",
             _fmt(sum(float(r["t_total"] or 0.0) for r in rs), "t_"),
         ]
-    labels = ["meshed through the polycube", "meshed by the grid fallback", "hexes with SJ \u2264 0 (sum)", "mean SJ (mean over models)",
-              "min SJ (worst model)", "t_total (sum, s)"]
+    labels = ["meshed through the polycube", "meshed by the grid fallback", "hexes with SJ \u2264 0 (sum)",
+              "mean SJ (mean over models)", "min SJ (worst model)", "t_total (sum, s)"]
     out = ["| | repair on | repair off |", "|---|---:|---:|"]
     out += [f"| {lab} | {a} | {b} |" for lab, a, b in zip(labels, stats["on"], stats["off"])]
     changed = []
@@ -198,7 +203,7 @@ def _comparison(rows) -> list[str]:
         a, b = by.get((m, "on")), by.get((m, "off"))
         if a is None or b is None:
             continue
-        a_ok, b_ok = a["success"] and not a.get("fallback"), b["success"] and not b.get("fallback")
+        a_ok, b_ok = _through_polycube(a), _through_polycube(b)
         if a_ok != b_ok:
             win = "on" if a_ok else "off"
             loser = b if a_ok else a
@@ -266,8 +271,8 @@ def _plots(out, rows, modes) -> dict:
     fig = _figure(4.5, 3.2)
     ax = fig.add_subplot()
     fail_stages = list(dict.fromkeys(r["failed_stage"] for r in rows if not r["success"]))
-    ok = [sum(1 for r in rows if r["mode"] == mode and r["success"] and not r.get("fallback")) for mode in modes]
-    grid = [sum(1 for r in rows if r["mode"] == mode and r["success"] and r.get("fallback")) for mode in modes]
+    ok = [sum(1 for r in rows if r["mode"] == mode and _through_polycube(r)) for mode in modes]
+    grid = [sum(1 for r in rows if r["mode"] == mode and r["success"]) - n for mode, n in zip(modes, ok)]
     names = [f"repair {m}" if m != "single" else "runs" for m in modes]
     ax.bar(names, ok, color="#1b7f3b", label="polycube")
     ax.bar(names, grid, bottom=ok, color="#e0a800", label="grid fallback")
