@@ -9,6 +9,7 @@ from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
+from stages.mesh.untangle import hex_reference_edge
 from stages.postprocess import postprocess
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
@@ -157,7 +158,7 @@ def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
     on = np.unique(Q)
     top = on[P[on, 2] > P[on, 2].max() - 0.05]
     v = top[np.argmin(np.linalg.norm(P[top, :2] - P[top, :2].mean(axis=0), axis=1))]
-    h = float(np.mean(np.linalg.norm(P[m.H[:, 1]] - P[m.H[:, 0]], axis=1)))
+    h = hex_reference_edge(P, m.H)
     P[v, 0] += 1.5 * h
     P[v] = igl.point_mesh_squared_distance(P[v:v + 1], X, F.astype(np.int64))[2][0]  # still on the input
     assert (scaled_jacobian(P, m.H) <= 0).sum() >= 2
