@@ -22,6 +22,7 @@ import numpy as np
 from .mesh import hexmesh
 from .mesh import untangle as ut
 from .mesh.hex_quality import scaled_jacobian
+from .mesh.projection import SurfaceProjector
 from .mesh.simplices import face_normals
 
 
@@ -46,7 +47,6 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     P : (nP, 3) float64; n_slid : int, boundary points that moved (0 when the boundary stayed fixed).
     The slid result is kept only when it has fewer inverted hexes than the fixed-boundary one.
     """
-    import igl
 
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
@@ -66,12 +66,10 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     folded = sj1 <= 0
     best, best_bad, Pk = None, n_bad, P1
 
-    def project(Z, ids):
-        out = Z[ids].copy()
-        for k, elements in ((0, F64), (1, E64)):
-            at = kind[ids] == k
-            if at.any():
-                out[at] = igl.point_mesh_squared_distance(Z[ids[at]], X, elements)[2]
+    projector = SurfaceProjector(X, F64, E64)
+
+    def project(Z, ids):  # kinds 0 and 1 are ON_FACE and ON_FEATURE; corners go back to their corner
+        out = projector.project(Z[ids], kind[ids])
         at = kind[ids] == 2
         out[at] = X[corner[ids[at]]]
         return out
@@ -86,7 +84,7 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         moving[interior] = True
         T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
         point_weight = np.bincount(T.ravel(), weights=np.repeat(w / 4.0, 4), minlength=len(P))
-        _, face, _ = igl.point_mesh_squared_distance(Pk[ids], X, F64)
+        _, face = projector.closest_faces(Pk[ids])
         B, c, z0 = ut.sliding_selection(Pk, interior, ids, N[face])
         prox = np.zeros(len(z0))
         prox[3 * len(interior):] = proximal * np.repeat(point_weight[ids], 2) / edge**2

@@ -11,6 +11,12 @@
    points by a tangential Laplacian then onto the closest point of the input surface; points on sharp
    feature curves along the curve then onto the input's feature edges; feature corners stay fixed.
    A move is kept only if it lowers no local minimum SJ (stages/mesh/hexmesh.accept_moves).
+4. Min-SJ optimisation: the points of the hexes below ``optimize_target`` search for the move that most
+   raises the minimum SJ of their hexes (stages/mesh/hex_optimize.py; interior points in 3D, surface
+   points in their tangent plane then onto the input, feature-curve points along the curve), keeping
+   the Hausdorff distance within 5 % of what it was. Smoothing pulls towards the mean shape; this aims
+   at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50, cube_minus_sphere 0.28
+   -> 0.54, the kitten 0.017 -> 0.079).
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
@@ -28,11 +34,13 @@ import scipy.sparse as sp
 from .fold_release import release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
+from .mesh import hex_optimize as opt
 from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
+from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 6
+VERSION = 7
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,9 @@ def postprocess(
     untangle: bool = True,
     untangle_rounds: int = 30,
     untangle_iterations: int = 300,
+    optimize: bool = True,
+    optimize_target: float = 0.5,
+    optimize_sweeps: int = 30,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
     project: bool = True,
@@ -117,6 +128,14 @@ def postprocess(
         without inverted hexes converges in a few rounds; a tangled one may need many (the kitten's
         raw mesh: 13 inverted hexes left after 4 rounds, none after 30), and a run that stops making
         progress ends after 8 stalled rounds (:func:`stages.mesh.untangle.untangle`, ``patience``).
+    optimize : bool
+        Last, move the points of the hexes below ``optimize_target`` to raise the minimum scaled Jacobian
+        around them (a pattern search: interior points in 3D, surface points in their tangent plane then
+        onto the input, feature-curve points along the curve; :mod:`stages.mesh.hex_optimize`).
+    optimize_target : float
+        Hexes below this scaled Jacobian have their points optimised.
+    optimize_sweeps : int
+        Passes of the optimiser at most.
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -158,9 +177,11 @@ def postprocess(
     if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
         P, n_slid = release_boundary_folds(P, H, X, F, feat_E, rings=slide_rings, rounds=untangle_rounds,
                                            iterations=untangle_iterations, proximal=slide_pull)
+    projector = SurfaceProjector(X, F, feat_E)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
-                   project=project, cos_feat=cos_feat, feat_E=feat_E)
+                   optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
+                   project=project, cos_feat=cos_feat, feat_E=feat_E, projector=projector)
     candidates = []
     if padding in ("auto", "off"):
         unpadded = _finish(P, H, X, F, 0, **dict(options, untangle=untangle and not released))
@@ -195,7 +216,7 @@ def postprocess(
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
-            untangle_iterations, project, cos_feat, feat_E):
+            untangle_iterations, optimize_sweeps, optimize_target, project, cos_feat, feat_E, projector):
     """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
     sj = scaled_jacobian(P, H)
     Q, _ = hexmesh.boundary_quads(H)
@@ -208,9 +229,12 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     kind, curve_graph = _classify_boundary(P, Q, X, feat_E, cos_feat)
     done = 0
     if smoothing:
-        P, sj, done = _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj,
+        P, sj, done = _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj,
                               smoothing_iterations, smoothing_step, project)
     haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
+    if optimize_sweeps:
+        P, sj, haus = _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
+                                optimize_sweeps, optimize_target, project)
     quality = HexQuality(
         count=len(H),
         min_scaled_jacobian=float(sj.min()) if len(sj) else 0.0,
@@ -269,15 +293,11 @@ def _classify_boundary(P, Q, X, feat_E, cos_feat):
     return kind, ((g + g.T) > 0).astype(np.float64).tocsr()
 
 
-def _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj, iterations, step, project):
+def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, step, project):
     """Quality-monotone smoothing sweeps; returns (P, sj, sweeps that moved something)."""
-    import igl
-
     nP = len(P)
     g_hex = hexmesh.hex_edges_graph(H, nP)
     g_surf = hexmesh.edge_graph(Q, hexmesh.QUAD_EDGES, nP)
-    F64 = F.astype(np.int64)
-    E64 = feat_E.astype(np.int64)
     interior = ~on_surface
     surf = on_surface & (kind == 0)
     curve = on_surface & (kind == 1)
@@ -290,14 +310,78 @@ def _smooth(P, H, Q, X, F, feat_E, kind, curve_graph, on_surface, sj, iterations
             nrm = hexmesh.point_normals(P, Q, nP)[surf]
             d = step * (hexmesh.laplacian_targets(P, g_surf)[surf] - P[surf])
             d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
-            _, _, C = igl.point_mesh_squared_distance(P[surf] + d, X, F64)
-            prop[surf] = C
+            prop[surf] = projector.onto_faces(P[surf] + d)
         if project and curve.any():
             d = step * (hexmesh.laplacian_targets(P, curve_graph)[curve] - P[curve])
-            _, _, C = igl.point_mesh_squared_distance(P[curve] + d, X, E64)
-            prop[curve] = C
+            prop[curve] = projector.onto_features(P[curve] + d)
         P, sj, moved = hexmesh.accept_moves(P, H, prop, movable, sj)
         if moved == 0:
             break
         done += 1
     return P, sj, done
+
+
+def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, project,
+              *, haus_slack: float = 0.05, attempts: int = 4):
+    """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
+
+    A boundary slide near an input corner that no hex corner reached moves the hex surface further from
+    it (hexme_i03o_m3: min SJ 0.11 -> 0.21 but Hausdorff 2.3 % -> 3.1 %). So when the slides cost more
+    than ``haus_slack`` (relative) of Hausdorff distance, the boundary points around the input vertices
+    that ended too far stay fixed and the search is run again from the start (``attempts`` times, then
+    only interior points move). Returns (P, sj, hausdorff_rel).
+    """
+    import igl
+    from scipy.spatial import cKDTree
+
+    frozen = np.zeros(len(P), dtype=bool)
+    if project and len(Q):
+        T = quads_to_triangles(Q)
+        used = np.unique(F)
+        diag = float(np.linalg.norm(X[used].max(axis=0) - X[used].min(axis=0)))
+        limit = haus * (1.0 + haus_slack)
+        edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
+        boundary = np.unique(Q)
+        tree = cKDTree(P[boundary])
+        for _ in range(attempts):
+            P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
+                                          target, True, frozen)
+            haus2 = hausdorff_rel(P2, T, X, F)
+            if haus2 <= limit:
+                return P2, sj2, haus2
+            d = np.sqrt(igl.point_mesh_squared_distance(X[used], P2, T)[0])
+            far = d > limit * diag
+            if not far.any():  # the excess is a hex point off the input: no input vertex to guard
+                break
+            for near in tree.query_ball_point(X[used][far], d[far] + edge):
+                frozen[boundary[near]] = True
+    P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, False, frozen)
+    return P, sj, haus
+
+
+def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, slide, frozen):
+    """One run of the pattern search: interior points free, boundary points sliding (``slide``) or fixed,
+    ``frozen`` points fixed; returns (P, sj, sweeps done)."""
+    nP = len(P)
+    mobility = np.full(nP, opt.FREE, dtype=np.int8)
+    mobility[on_surface] = opt.FIXED
+    if slide:
+        mobility[on_surface & (kind == 0)] = opt.IN_SURFACE
+        mobility[on_surface & (kind == 1)] = opt.ALONG_CURVE
+    mobility[frozen] = opt.FIXED
+    onto = np.full(nP, -1, dtype=np.int8)
+    onto[mobility == opt.IN_SURFACE] = ON_FACE
+    onto[mobility == opt.ALONG_CURVE] = ON_FEATURE
+    on_curve = np.flatnonzero(mobility == opt.ALONG_CURVE)
+    ends = curve_graph[on_curve].indices.reshape(-1, 2)  # a curve point has its two curve neighbours
+
+    def directions(Z, ids):
+        tangents = np.zeros((nP, 3))
+        t = Z[ends[:, 1]] - Z[ends[:, 0]]
+        tangents[on_curve] = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+        return opt.pattern_directions(mobility[ids], hexmesh.point_normals(Z, Q, nP)[ids], tangents[ids])
+
+    def land(Z, ids):
+        return projector.project(Z, onto[ids])
+
+    return opt.raise_min_jacobian(P, H, sj, mobility, directions, land, target=target, sweeps=sweeps)

@@ -143,7 +143,9 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     assert p.metrics.hex.hausdorff_rel < 1e-4 and p.metrics.hex.min_scaled_jacobian > 0.99
     assert postprocess(P, m.H, X, F, padding="off", smoothing=False).metrics.hex.inverted == 0
     with pytest.raises(StageFailedError, match="remain inverted"):  # the fixed-boundary untangler alone
-        postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0)
+        postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0, optimize=False)
+    # the min-SJ optimiser slides boundary points too: alone, it also undoes this fold
+    assert postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0).metrics.hex.inverted == 0
 
 
 def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
@@ -189,3 +191,23 @@ def test_a_proximal_term_holds_the_variables_near_its_centre():
     assert free.n_inverted == 0
     held = ut.untangle(T, G, w, B, c, P[6], prox=np.full(3, 1e6), prox_center=np.array([0.4, 0.4, 0.4]))
     assert np.abs(held.z - 0.4).max() < 0.05 < np.abs(free.z - 0.4).max()
+
+
+def test_the_min_sj_optimiser_raises_the_minimum_and_keeps_the_surface(curved):
+    m, X, F = curved
+    kw = dict(padding="on", optimize_target=0.95)
+    plain = postprocess(m.P, m.H, X, F, optimize=False, **kw)
+    optimised = postprocess(m.P, m.H, X, F, **kw)
+    assert optimised.metrics.hex.min_scaled_jacobian > plain.metrics.hex.min_scaled_jacobian + 0.005  # 0.697 -> 0.707
+    assert optimised.metrics.hex.hausdorff_rel <= 1.05 * plain.metrics.hex.hausdorff_rel + 1e-12
+    assert np.allclose(scaled_jacobian(optimised.P, optimised.H), optimised.sj)
+    Q, _ = hexmesh.boundary_quads(optimised.H)
+    _, d = closest_on(X, F, optimised.P[np.unique(Q)])
+    assert d.max() < 1e-9  # boundary points slid on the input surface
+
+
+def closest_on(X, F, points):
+    import igl
+
+    d2, _, C = igl.point_mesh_squared_distance(points, X, F.astype(np.int64))
+    return C, np.sqrt(d2)
