@@ -24,10 +24,10 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 def _extra_tables():
     from . import io
 
-    return {"input": (io.load_input, {}), "pipeline": (pipeline_options, {})}
+    return {"input": (io.load_input, {}), "pipeline": (pipeline_options, {"grid_refinements": (0, 4)})}
 
 
-def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid"):
+def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1):
     """How the run goes on when the polycube route fails.
 
     Parameters
@@ -36,6 +36,10 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid"):
         'grid': when polycube, voxelize or mapback fails, mesh the volume with the grid-based mesher
         (stages/gridmesh.py) and go on with postprocess; the run reports ``fallback.*`` and why.
         'none': the run stops at the failing stage with its error.
+    grid_refinements : int
+        When a stage after the grid mesher fails on its mesh (postprocess: hexes stay inverted in a
+        part thinner than a cell), the grid mesher runs again with cells 0.6 x as large, this many
+        times at most (``fallback.grid_refinements`` counts them; 0: the run stops there).
     """
 
 

@@ -81,6 +81,19 @@ FALLBACK = Stage("gridmesh", "stages.gridmesh", "gridmesh",
                   "max_cells": (1, None)})
 FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 
+#: cell size of a refined grid mesh, relative to the one a later stage failed on
+GRID_REFINEMENT = 0.6
+
+
+#: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
+REFINED_PARAMS = ("size", "target_count")
+
+
+def refine_fallback(params: dict, metrics: dict) -> dict:
+    """Parameters of :data:`FALLBACK` for a finer mesh than the one whose ``metrics`` are given (a stage
+    after it failed on that mesh: parts thinner than a cell fold there)."""
+    return dict(params, size=GRID_REFINEMENT * float(metrics["gridmesh.size"]), target_count=0)
+
 
 def with_fallback(stages_: tuple) -> tuple:
     """``stages_`` with the stages that :data:`FALLBACK` replaces swapped for it, and every input from

@@ -85,7 +85,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     the ``fallback.*`` entries). The input is read and validated before anything is written, so a
     refused input leaves no folder behind. A full run (no ``until``/``only``) ends with
     ``report.html``, also when a stage fails. When polycube, voxelize or mapback fails and
-    ``config["pipeline"]["fallback"] == "grid"``, the grid mesher (registry.FALLBACK) stands in for them.
+    ``config["pipeline"]["fallback"] == "grid"``, the grid mesher (registry.FALLBACK) stands in for them;
+    when a later stage fails on the grid mesh, the grid mesher runs again with finer cells
+    (``config["pipeline"]["grid_refinements"]`` times at most).
     """
     hooks = hooks or _NoHooks()
     chosen, runnable = plan(until, only)
@@ -140,6 +142,23 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         runnable.add(registry.FALLBACK.name)
         return grid_chain()
 
+    refinements_left = config["pipeline"]["grid_refinements"]
+
+    def refine_grid(row, error):
+        """A stage after the grid mesher failed on its mesh (``row``, recorded; ``error`` its message): the
+        grid mesher's chain again, with finer cells."""
+        nonlocal config, refinements_left
+        refinements_left -= 1
+        grid = next(r for r in rows if r.name == registry.FALLBACK.name)
+        finer = registry.refine_fallback(config[registry.FALLBACK.name], grid.metrics)
+        config = {**config, registry.FALLBACK.name: finer}
+        rows.remove(grid)
+        rows.append(row)
+        fallback["fallback.grid_refinements"] = fallback.get("fallback.grid_refinements", 0) + 1
+        fallback["fallback.refined_after"] = f"{row.name}: {error}"
+        chain = list(registry.with_fallback(tuple(chosen)))
+        return chain[[s.name for s in chain].index(registry.FALLBACK.name):]
+
     index = 0
     while index < len(stages_):
         stage = stages_[index]
@@ -151,6 +170,10 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
         can_fall_back = may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES
+        can_refine = (fallback is not None and refinements_left > 0 and stage.name != registry.FALLBACK.name
+                      and any(r.name == registry.FALLBACK.name for r in rows))
+        if not recompute and state == "stale" and stage.name == registry.FALLBACK.name:
+            state = _refined_grid_state(out, folder, stage, params, inputs)
         if not recompute:
             if (state != "fresh" and can_fall_back
                     and cache.read_manifest(out / _folder(registry.FALLBACK)) is not None):
@@ -172,10 +195,14 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             continue
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
-        known = _known_failure(folder, key) if can_fall_back and not force else None
-        if known is not None:  # this stage failed on these very inputs before: straight to the fallback
-            fallback = _fallback_info(stage.name, known["type"], known["error"])
-            stages_, index = fall_back(StageRow(stage.name, "failed (cached)", known["wall_s"], folder)), 0
+        known = _known_failure(folder, key) if (can_fall_back or can_refine) and not force else None
+        if known is not None:  # this stage failed on these very inputs before: straight to what follows
+            row = StageRow(stage.name, "failed (cached)", known["wall_s"], folder)
+            if can_fall_back:
+                fallback = _fallback_info(stage.name, known["type"], known["error"])
+                stages_, index = fall_back(row), 0
+            else:
+                stages_, index = refine_grid(row, known["error"]), 0
             continue
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
@@ -190,6 +217,11 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                 wall = time.perf_counter() - t0
                 _remember_failure(folder, key, exc, wall)
                 stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
+                continue
+            if can_refine:  # e.g. hexes stay inverted in a part thinner than a grid cell: a finer grid
+                wall = time.perf_counter() - t0
+                _remember_failure(folder, key, exc, wall)
+                stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
             write_summary(out, rows, failure={**(fallback or {}), **failure})
@@ -247,6 +279,23 @@ def _known_failure(folder, key):
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and data.get("key") == key else None
+
+
+def _refined_grid_state(out, folder, stage, params, inputs) -> str:
+    """"fresh" when ``folder`` holds the refined grid mesh of the run that fell back (its parameters differ
+    from ``params`` only in :data:`registry.REFINED_PARAMS`, on the same inputs), else "stale": a rerun
+    of a later stage alone then uses it (the refined size is known only from that run)."""
+    man = cache.read_manifest(folder)
+    if man is None or not reports.read_fallback(out).get("fallback.grid_refinements"):
+        return "stale"
+    theirs = man.get("params", {})
+
+    def fixed(p):
+        return {k: v for k, v in p.items() if k not in registry.REFINED_PARAMS}
+
+    if fixed(theirs) != fixed(params):
+        return "stale"
+    return cache.verify(folder, cache.stage_key(stage.name, stage.version, theirs, inputs))
 
 
 def _fallback_info(stage_name, error_type, error) -> dict:

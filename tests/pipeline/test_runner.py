@@ -177,6 +177,46 @@ def test_failing_stage_falls_back_and_the_run_goes_on(toy_fallback):
     assert "fallback.used" not in json.loads((out / "summary.json").read_text())
 
 
+def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monkeypatch):
+    import json
+
+    from pipeline import io as pipeline_io
+    from stages.mesh.errors import StageFailedError
+
+    # the toy "grid size" is g's shift: c fails on shift 0.5 and takes the refined shift 0.25
+    monkeypatch.setattr(registry, "refine_fallback", lambda params, metrics: dict(params, shift=0.5 * metrics["g.value"]))
+    monkeypatch.setattr(registry, "REFINED_PARAMS", ("shift",))
+    src, out = toy_fallback
+    V = pipeline_io.load_input(str(src)).V
+    overrides = ["b.fail=true", f"c.limit={V.max() + 0.3}"]
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "failed"), ("c", "failed"), ("g", "computed"),
+        ("c", "computed")]
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * (V + 0.25))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fallback.grid_refinements"] == 1 and "c cannot take values" in summary["fallback.refined_after"]
+    assert summary["g.value"] == 0.25 and "failed.stage" not in summary
+    assert "refined 1 time(s)" in (out / "report.html").read_text()
+    # a rerun knows that c fails on the coarse mesh: only the cheap grid mesher runs again
+    calls = toy_stages.CALLS["c"]
+    rerun = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in rerun.rows][3:] == [("c", "failed (cached)"), ("g", "computed"), ("c", "cached")]
+    assert toy_stages.CALLS["c"] == calls
+    # a rerun of the last stage alone takes the refined mesh from the cache
+    again = _run(src, out, overrides, only="c", force=True)
+    assert [(r.name, r.status) for r in again.rows] == [("input", "cached"), ("a", "cached"), ("g", "cached"),
+                                                         ("c", "computed")]
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * (V + 0.25))
+    # without refinements, or when the finer mesh fails too, the run stops with the stage's error
+    with pytest.raises(StageFailedError, match="c cannot take values"):
+        _run(src, out, overrides + ["pipeline.grid_refinements=0"], force=True)
+    with pytest.raises(StageFailedError, match="c cannot take values"):
+        _run(src, out, ["b.fail=true", f"c.limit={V.max() + 0.1}"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed.stage"] == "c" and summary["fallback.grid_refinements"] == 1
+
+
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
     from stages.mesh.errors import StageFailedError
 
@@ -192,3 +232,10 @@ def test_stages_until_the_replaced_one_do_not_fall_back(toy_fallback):
     src, out = toy_fallback
     with pytest.raises(StageFailedError):
         _run(src, out, ["b.fail=true"], until="b")
+
+
+def test_the_refined_grid_has_cells_0_6_times_as_large():
+    params = {"size": 0.0, "target_count": 5000, "depth": 0.0, "layer": 0.3, "max_cells": 10}
+    finer = registry.refine_fallback(params, {"gridmesh.size": 2.0, "gridmesh.n_hex": 7})
+    assert finer == dict(params, size=pytest.approx(1.2), target_count=0)
+    assert params["size"] == 0.0  # the run's own parameters are not changed

@@ -40,10 +40,12 @@ def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain
     return RB(Xb=Xa + offset, metrics=M(float(offset)))
 
 
-def stage_c(Xb, *, interrupt: bool = False):
+def stage_c(Xb, *, interrupt: bool = False, limit: float = float("inf")):
     CALLS["c"] += 1
     if interrupt:
         raise KeyboardInterrupt
+    if Xb.max() > limit:
+        raise StageFailedError(f"c cannot take values over {limit}.")
     return RB(Xb=Xb * 2, metrics=M(float(Xb.sum())))
 
 
