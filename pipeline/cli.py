@@ -209,9 +209,21 @@ class _ProgressHooks:
         if not self.quiet:
             from rich.markup import escape
 
+            error = info["fallback.error"]
+            error = error if len(error) <= 200 else error[:199] + "…"  # the whole message is in summary.json
             self.console.print(f"[yellow]{name} failed[/yellow] ({info['fallback.type']}: "
-                               f"{escape(info['fallback.error'][:200])}); meshing with the grid-based fallback "
+                               f"{escape(error)}); meshing with the grid-based fallback "
                                "(pipeline.fallback = \"none\" stops here).")
+
+    def refine(self, name, error):
+        if name in self.tasks and self.progress:
+            self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: finer grid)")
+        if not self.quiet:
+            from rich.markup import escape
+
+            error = error if len(error) <= 200 else error[:199] + "…"
+            self.console.print(f"[yellow]{name} failed on the grid mesh[/yellow] ({escape(error)}); meshing "
+                               "again with cells 0.6 x as large (pipeline.grid_refinements).")
 
     def close(self):
         if self.progress:

@@ -82,3 +82,20 @@ def test_cli_error_messages_keep_the_table_name(capsys):
     assert cli.main(["config", "show", "--set", "b.ofset=1"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "unknown key 'ofset' in [b]; did you mean 'offset'?" in err
+
+
+def test_cli_says_when_it_falls_back_and_when_it_refines_the_grid():
+    import io
+
+    from rich.console import Console
+
+    from pipeline import cli
+
+    buffer = io.StringIO()
+    hooks = cli._ProgressHooks(Console(file=buffer, width=300), quiet=True)
+    hooks.quiet = False  # messages without the live progress display
+    hooks.fallback("polycube", {"fallback.type": "UntangleError", "fallback.error": "[X] charts " + "x" * 300})
+    hooks.refine("postprocess", "2 of 9 hexes remain inverted")
+    text = buffer.getvalue()
+    assert "polycube failed (UntangleError: [X] charts" in text and "…" in text and "x" * 201 not in text
+    assert "postprocess failed on the grid mesh (2 of 9 hexes remain inverted); meshing again" in text
