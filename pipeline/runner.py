@@ -155,7 +155,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         rows.remove(grid)
         rows.append(row)
         fallback["fallback.grid_refinements"] = fallback.get("fallback.grid_refinements", 0) + 1
-        fallback["fallback.refined_after"] = f"{row.name}: {error}"
+        fallback["fallback.refined_after"] = error if error.startswith(f"{row.name}:") else f"{row.name}: {error}"
         getattr(hooks, "refine", lambda *_: None)(row.name, error)  # optional hook
         chain = list(registry.with_fallback(tuple(chosen)))
         return chain[[s.name for s in chain].index(registry.FALLBACK.name):]
