@@ -320,13 +320,14 @@ def _folder(stage) -> str:
 
 def write_summary(out, rows, failure=None):
     """``summary.json``: every stage's metrics plus ``time.<stage>`` wall times (and the failure or the
-    fallback, if any)."""
+    fallback, if any). A stage that ran twice (it failed on a grid mesh, then ran on the refined one)
+    counts with both times."""
     summary = dict(failure or {})
     for r in rows:
         m = dict(r.metrics)
         m.pop("wall_s", None)
         summary.update(m)
-        summary[f"time.{r.name}"] = r.wall_s
+        summary[f"time.{r.name}"] = summary.get(f"time.{r.name}", 0.0) + r.wall_s
     write_json(Path(out) / "summary.json", summary)
 
 

@@ -197,6 +197,7 @@ def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monk
     summary = json.loads((out / "summary.json").read_text())
     assert summary["fallback.grid_refinements"] == 1 and "c cannot take values" in summary["fallback.refined_after"]
     assert summary["g.value"] == 0.25 and "failed.stage" not in summary
+    assert summary["time.c"] == pytest.approx(sum(r.wall_s for r in res.rows if r.name == "c"))  # both runs of c
     assert "refined 1 time(s)" in (out / "report.html").read_text()
     # a rerun knows that c fails on the coarse mesh: only the cheap grid mesher runs again
     calls = toy_stages.CALLS["c"]
