@@ -30,6 +30,7 @@ SHARED_UNTIL = "label"              # stages up to here do not depend on repair.
 MODE_DIRS = {"on": "repair_on", "off": "repair_off", "single": "run"}
 PEAK_VMHWM = "VmHWM after clear_refs reset (per task)"
 PEAK_MAXRSS = "ru_maxrss (peak since worker start)"
+PEAK_FILE = "bench_peak.json"  # in a run folder: the peak of the last bench task that computed a stage
 
 
 @dataclass
@@ -239,7 +240,7 @@ def run_task(job: dict, cfg: dict, *, upstream: dict | None = None) -> dict:
     except Exception as exc:  # noqa: BLE001 - batch boundary: one model's failure must not stop the others
         failure = {"stage": track.current or "after the last stage", "error": type(exc).__name__,
                    "message": str(exc)}
-    peak = (_peak_mb(method), method)
+    peak = _remembered_peak(run, (_peak_mb(method), method), any("cached" not in r.status for r in track.rows))
     if failure is not None and run.is_dir():
         # this run's completed stages (and its fallback), not an older run's
         runner.write_summary(run, track.rows, failure=track.fallback_info)
@@ -325,6 +326,24 @@ def _peak_mb(method) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
+def _remembered_peak(run, peak, computed):
+    """The peak memory to report for a run: its own when it computed a stage (then kept in the run
+    folder), else that of the last run that did (a run whose stages all come from the cache only loads
+    them), or ``(None, ...)`` when none is known."""
+    import json
+
+    path = Path(run) / PEAK_FILE
+    if computed:
+        if Path(run).is_dir():
+            write_json(path, {"peak_rss_mb": peak[0], "peak_rss_method": peak[1]})
+        return peak
+    try:
+        data = json.loads(path.read_text())
+        return float(data["peak_rss_mb"]), f"{data['peak_rss_method']} (of the run that computed it)"
+    except (OSError, ValueError, KeyError, TypeError):
+        return None, "unknown (every stage from the cache)"
+
+
 def _record(job, failure, t0, peak, rows) -> dict:
     import json
 
@@ -339,7 +358,7 @@ def _record(job, failure, t0, peak, rows) -> dict:
         "success": failure is None,
         "failed_stage": None if failure is None else failure["stage"],
         "failure": None if failure is None else f"{failure['error']}: {failure['message']}",
-        "peak_rss_mb": round(peak[0], 1), "peak_rss_method": peak[1],
+        "peak_rss_mb": None if peak[0] is None else round(peak[0], 1), "peak_rss_method": peak[1],
         "wall_s": round(time.perf_counter() - t0, 3),
         "stages_cached": sum("cached" in r.status for r in rows),
         "stages_computed": sum("cached" not in r.status for r in rows),

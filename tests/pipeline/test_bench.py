@@ -265,3 +265,12 @@ def test_a_run_that_falls_back_and_then_fails_keeps_both_in_its_summary(monkeypa
     assert summary["fallback.stage"] == "post" and "Xp is inverted" in summary["fallback.error"]
     page = (tmp_path / "bench" / "hard" / "repair_off" / "report.html").read_text()
     assert "Failed at final (grid fallback)" in page
+
+
+def test_a_run_served_from_the_cache_reports_the_peak_of_the_run_that_computed_it(tmp_path):
+    run = tmp_path / "model" / "repair_on"
+    run.mkdir(parents=True)
+    assert bench._remembered_peak(run, (140.0, "VmHWM"), computed=False)[0] is None  # nothing known yet
+    assert bench._remembered_peak(run, (612.5, "VmHWM"), computed=True) == (612.5, "VmHWM")
+    peak, method = bench._remembered_peak(run, (140.0, "VmHWM"), computed=False)
+    assert peak == 612.5 and "of the run that computed it" in method
