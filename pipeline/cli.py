@@ -221,9 +221,11 @@ class _ProgressHooks:
         if not self.quiet:
             from rich.markup import escape
 
+            from . import registry
+
             error = error if len(error) <= 200 else error[:199] + "…"
             self.console.print(f"[yellow]{name} failed on the grid mesh[/yellow] ({escape(error)}); meshing "
-                               "again with cells 0.6 x as large (pipeline.grid_refinements).")
+                               f"again with cells {registry.GRID_REFINEMENT} x as large (pipeline.grid_refinements).")
 
     def close(self):
         if self.progress:

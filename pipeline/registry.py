@@ -84,7 +84,6 @@ FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6
 
-
 #: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
 REFINED_PARAMS = ("size", "target_count")
 

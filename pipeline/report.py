@@ -300,8 +300,10 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
                  f"{_e(fell_back.get('fallback.type', ''))}</code> {_e(fell_back.get('fallback.error', ''))}), so the volume was meshed by the grid-based fallback (gridmesh) "
                  "instead of the polycube; <code>pipeline.fallback = \"none\"</code> stops there instead.")
         if fell_back.get("fallback.grid_refinements"):
-            text += (f" The grid was refined {int(fell_back['fallback.grid_refinements'])} time(s) (cells 0.6 x "
-                     f"as large) after {_e(fell_back.get('fallback.refined_after', ''))}")
+            from . import registry
+
+            text += (f" The grid was refined {int(fell_back['fallback.grid_refinements'])} time(s) (cells "
+                     f"{registry.GRID_REFINEMENT} x as large) after {_e(fell_back.get('fallback.refined_after', ''))}")
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">

@@ -47,7 +47,6 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     P : (nP, 3) float64; n_slid : int, boundary points that moved (0 when the boundary stayed fixed).
     The slid result is kept only when it has fewer inverted hexes than the fixed-boundary one.
     """
-
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
     on_surface[Q.ravel()] = True
