@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .mesh import hexmesh
+from .mesh.adjacency import grow_vertices
 from .mesh import untangle as ut
 from .mesh.hex_quality import scaled_jacobian
 from .mesh.projection import SurfaceProjector
@@ -78,7 +79,7 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         near = _near(H, folded, rings)
         slide = on_surface & near
         ids = np.flatnonzero(slide)
-        interior = np.flatnonzero(~on_surface & _grow(H, near.copy(), 2))
+        interior = np.flatnonzero(~on_surface & grow_vertices(H, near, 2))
         moving = slide.copy()
         moving[interior] = True
         T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
@@ -109,14 +110,7 @@ def _near(H, bad, rings):
     """(nP,) bool points of the hexes ``bad`` and of ``rings`` hex rings around them."""
     near = np.zeros(int(H.max()) + 1, dtype=bool)
     near[H[bad].ravel()] = True
-    return _grow(H, near, rings)
-
-
-def _grow(H, near, rings):
-    """``near`` (nP,) bool grown in place by ``rings`` hex rings."""
-    for _ in range(rings):
-        near[H[near[H].any(axis=1)].ravel()] = True
-    return near
+    return grow_vertices(H, near, rings)
 
 
 def _feature_kind(points, X, E, tol):

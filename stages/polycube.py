@@ -16,6 +16,7 @@ import scipy.sparse as sp
 
 from .mesh import checks, labels, refine, sparse, strict
 from .mesh import untangle as elliptic
+from .mesh.adjacency import grow_vertices
 from .mesh.errors import InvalidLabelingError, InvalidMeshError, UntangleError, first
 from .mesh.fit_rotations import fit_rotations
 from .mesh.labeling_graph import charts, labeling_graph
@@ -401,8 +402,6 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
     var_vertex = np.full(len(z), -1, dtype=np.int64)  # the vertex of each own (non-class) variable
     Bc = B.tocoo()
     var_vertex[Bc.col] = Bc.row // 3
-    ring_adj = sp.csr_matrix((np.ones(T.size * 4), (np.repeat(T.ravel(), 4), np.tile(T, (1, 4)).ravel())),
-                             shape=(nX, nX))
     z = z.copy()
     total_rounds = 0
     r = max(int(rings), 1)
@@ -413,8 +412,7 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
             return z, total_rounds
         region = np.zeros(nX, dtype=bool)
         region[corners_real[bad].ravel()] = True
-        for _ in range(r):
-            region = region | (ring_adj @ region.astype(np.float64) > 0)
+        region = grow_vertices(T, region, r)
         whole = bool(region.all())
         movable = ~fixed & ((var_vertex < 0) | region[np.maximum(var_vertex, 0)])
         if not movable.any():

@@ -138,3 +138,19 @@ def tet_edges(T):
     pairs = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
     e = np.sort(T[:, pairs].reshape(-1, 2), axis=1)
     return np.unique(e, axis=0).astype(np.int32)
+
+
+def grow_vertices(cells, mask, rings):
+    """(nV,) bool ``mask`` grown by ``rings`` cell rings: each ring adds every vertex of a cell that has a
+    marked vertex (cells: (n, k) int, triangles, tets or hexes). ``mask`` is not modified.
+
+    Examples
+    --------
+    >>> grow_vertices(np.array([[0, 1, 2], [2, 3, 4]]), np.array([1, 0, 0, 0, 0, 0], bool), 2).tolist()
+    [True, True, True, True, True, False]
+    """
+    cells = np.asarray(cells)
+    mask = np.array(mask, dtype=bool)
+    for _ in range(rings):
+        mask[cells[mask[cells].any(axis=1)].ravel()] = True
+    return mask

@@ -15,6 +15,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..mesh import labels
+from ..mesh.adjacency import grow_vertices
 from ._axis_lp import horizontal_classes
 
 
@@ -106,8 +107,8 @@ def conflict_region(surf, G, L, d, *, rings: int):
     free[w.horizontal_faces] = True
     region = free.copy()
     region[w.wall_faces] = True
-    for _ in range(rings):  # vertex-ring dilation, one sparse gather per ring
+    if rings > 0:  # vertex-ring dilation: the faces touching the region's vertices grown by rings - 1
         on = np.zeros(surf.nV, dtype=bool)
         on[F[region].ravel()] = True
-        region = on[F].any(axis=1)
+        region = grow_vertices(F, on, rings - 1)[F].any(axis=1)
     return region, free
