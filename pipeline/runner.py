@@ -353,6 +353,8 @@ def status(out, config):
         inputs = {arg: digests.get(ref, "?") for arg, ref in stage.inputs.items()}
         key = cache.stage_key(stage.name, stage.version, config[stage.name], inputs)
         state = cache.verify(folder, key)
+        if state == "stale" and stage.name == registry.FALLBACK.name:  # the refined grid of the last run
+            state = _refined_grid_state(out, folder, stage, config[stage.name], inputs)
         rows.append((stage.name, state, reports.read_metrics(folder)))
         if state == "fresh":
             digests.update({f"{stage.name}.{k}": d for k, d in cache.read_manifest(folder)["outputs"].items()})

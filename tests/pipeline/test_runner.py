@@ -209,6 +209,7 @@ def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monk
     assert [(r.name, r.status) for r in again.rows] == [("input", "cached"), ("a", "cached"), ("g", "cached"),
                                                          ("c", "computed")]
     assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * (V + 0.25))
+    assert [state for _, state, _ in runner.status(out, config.load(None, overrides))] == ["fresh"] * 4
     # without refinements, or when the finer mesh fails too, the run stops with the stage's error
     with pytest.raises(StageFailedError, match="c cannot take values"):
         _run(src, out, overrides + ["pipeline.grid_refinements=0"], force=True)
