@@ -177,6 +177,11 @@ _COMMANDS = {"run": _cmd_run, "status": _cmd_status, "config": _cmd_config, "cac
              "report": _cmd_report, "bench": _cmd_bench}
 
 
+def _shorten(message, limit=200):
+    """``message`` cut to ``limit`` characters with an ellipsis (the whole of it is in summary.json)."""
+    return message if len(message) <= limit else message[:limit - 1] + "…"
+
+
 class _ProgressHooks:
     """A rich progress display: one line per stage with a spinner and elapsed time."""
 
@@ -209,10 +214,8 @@ class _ProgressHooks:
         if not self.quiet:
             from rich.markup import escape
 
-            error = info["fallback.error"]
-            error = error if len(error) <= 200 else error[:199] + "…"  # the whole message is in summary.json
             self.console.print(f"[yellow]{name} failed[/yellow] ({info['fallback.type']}: "
-                               f"{escape(error)}); meshing with the grid-based fallback "
+                               f"{escape(_shorten(info['fallback.error']))}); meshing with the grid-based fallback "
                                "(pipeline.fallback = \"none\" stops here).")
 
     def refine(self, name, error):
@@ -223,8 +226,7 @@ class _ProgressHooks:
 
             from . import registry
 
-            error = error if len(error) <= 200 else error[:199] + "…"
-            self.console.print(f"[yellow]{name} failed on the grid mesh[/yellow] ({escape(error)}); meshing "
+            self.console.print(f"[yellow]{name} failed on the grid mesh[/yellow] ({escape(_shorten(error))}); meshing "
                                f"again with cells {registry.GRID_REFINEMENT} x as large (pipeline.grid_refinements).")
 
     def close(self):

@@ -20,14 +20,11 @@ import numpy as np
 
 from .mesh import checks
 from .mesh.errors import StageFailedError
-from .mesh.hex_quality import scaled_jacobian
+from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import mean_edge_length, tet_volumes
 
 VERSION = 1
-
-#: corner offsets of a VTK hexahedron (bottom face counter-clockwise seen from the top, then the top)
-HEX_CORNERS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]])
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .hex_quality import HEX_EDGES, scaled_jacobian, vertex_min_jacobian
+from .simplices import tangent_frames
 
 #: mobility of a point: how many directions it may move in
 FIXED, ALONG_CURVE, IN_SURFACE, FREE = 0, 1, 2, 3
@@ -37,11 +38,7 @@ def pattern_directions(mobility, normals, tangents):
     out[mobility == FREE] = _DIAGONALS
     surf = mobility == IN_SURFACE
     if surf.any():
-        nrm = normals[surf]
-        helper = np.where(np.abs(nrm[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        t1 = np.cross(nrm, helper)
-        t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
-        t2 = np.cross(nrm, t1)
+        t1, t2 = tangent_frames(normals[surf])
         out[surf] = (np.cos(_ANGLES)[None, :, None] * t1[:, None] + np.sin(_ANGLES)[None, :, None] * t2[:, None])
     curve = mobility == ALONG_CURVE
     out[curve, 0] = tangents[curve]

@@ -143,3 +143,12 @@ def scaled_jacobian_tets(X, T):
         e /= np.maximum(np.linalg.norm(e, axis=2, keepdims=True), 1e-300)
         out = np.minimum(out, np.linalg.det(e))
     return out * np.sqrt(2.0)
+
+
+def tangent_frames(normals):
+    """Unit tangents (t1, t2), each (n, 3), with (t1, t2, n) right-handed, of unit normals (n, 3)."""
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(n, helper)
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+    return t1, np.cross(n, t1)

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .hex_quality import scaled_jacobian
+from .simplices import tangent_frames
 
 #: the 8 corner tets of a VTK-ordered hex: (corner, neighbour along u, along v, along w), positive for a
 #: positively oriented hex; with the unit-cube reference each has the identity as reference frame
@@ -167,10 +168,7 @@ def sliding_selection(P, free, plane, normals):
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     nf, npl = len(free), len(plane)
     k = np.arange(3)
-    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t1 = np.cross(n, helper)
-    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
-    t2 = np.cross(n, t1)
+    t1, t2 = tangent_frames(n)
     var = 3 * nf + 2 * np.arange(npl)[:, None] + np.arange(2)  # (np, 2)
     rows = np.concatenate([(3 * free[:, None] + k).ravel(),
                            np.repeat(3 * plane[:, None] + k, 2, axis=1).ravel()])  # (point, coord, tangent)

@@ -3,19 +3,16 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from stages.gridmesh import cell_hexes
 from stages.mesh import hex_optimize as opt
-from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
+from stages.mesh.hex_quality import scaled_jacobian
 from stages.mesh.hexmesh import boundary_quads
 from stages.mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 
 
 def grid(n):
     """Unit-spaced n x n x n hex grid: points (n+1)^3, VTK hexes."""
-    ijk = np.stack(np.meshgrid(*[np.arange(n + 1)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    index = lambda i, j, k: (i * (n + 1) + j) * (n + 1) + k  # noqa: E731
-    cells = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    H = np.stack([index(*(cells + c).T) for c in HEX_CORNERS], axis=1)
-    return ijk.astype(np.float64), H
+    return cell_hexes(np.ones((n, n, n), dtype=bool), np.zeros(3), 1.0)
 
 
 def interior_only(P, H):
