@@ -90,3 +90,18 @@ def test_unrealisable_ring_falls_back_to_the_grid_mesher_or_stops_clearly(tmp_pa
     assert cli.main(args + ["--set", "pipeline.fallback=none"]) != 0
     s = _summary(out)
     assert s["failed.stage"] == "polycube" and "fallback.stage" not in s
+
+
+@pytest.mark.parametrize("user_value, expected", [(None, "1"), ("2", "2")])
+def test_one_blas_thread_unless_the_user_sets_it(user_value, expected):
+    # spinning OpenBLAS workers slowed two runs side by side down 5 x; the default must be in place
+    # before numpy loads, which is why it is set by the package, in a fresh interpreter
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if user_value is not None:
+        env["OPENBLAS_NUM_THREADS"] = user_value
+    code = "import os, pipeline.cli, numpy; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == expected

@@ -199,12 +199,30 @@ def _frames(P, G):
     return np.matmul(P.transpose(0, 2, 1), G)
 
 
-def _energy(J, w, eps, theta):
+def _energy(J, w, eps, theta, *, block: int = 8192):
     """Energy, its gradient w.r.t. J and det J, with J as (3, 3, nT) contiguous entry arrays.
 
     J[c, j] is one (nT,) array per entry, so every step below is an elementwise operation on
     contiguous vectors (batched (nT, 3, 3) matrix code spends its time on strides and tiny matmuls).
+    The tets go through in blocks of ``block`` so that the forty-odd temporaries stay in the cache: on
+    114 k tets 9.5 ms per evaluation instead of 13.4 ms (8.4 instead of 25 beside a second busy
+    process); below ~50 k tets no gain end to end. Same values: every step is per tet.
     """
+    nT = J.shape[2]
+    if nT <= block:
+        E_t, dJ, D = _energy_terms(J, w, eps, theta)
+        return float(np.dot(w, E_t)), dJ, D
+    E_t, dJ, D = np.empty(nT), np.empty_like(J), np.empty(nT)
+    # near-equal blocks of a multiple of 64 tets (a tiny last block takes other ufunc loops, 1 ulp apart)
+    size = -(-nT // round(nT / block) // 64) * 64
+    for start in range(0, nT, size):
+        part = slice(start, min(start + size, nT))
+        E_t[part], dJ[:, :, part], D[part] = _energy_terms(np.ascontiguousarray(J[:, :, part]), w[part], eps, theta)
+    return float(np.dot(w, E_t)), dJ, D
+
+
+def _energy_terms(J, w, eps, theta):
+    """Per-tet energy E_t (unweighted), the weighted gradient w.r.t. J and det J (see :func:`_energy`)."""
     # cofactor C = d det / d J: column k is the cross product of the other two columns
     C = np.empty_like(J)
     for k, (u, v) in enumerate(((1, 2), (2, 0), (0, 1))):
@@ -221,7 +239,7 @@ def _energy(J, w, eps, theta):
     E_t = (1.0 - theta) * f * c23 + theta * (1.0 + D * D) / c
     dD = (1.0 - theta) * (-2.0 / 3.0) * f * c23 / c * dc + theta * (2.0 * D / c - (1.0 + D * D) * dc / (c * c))
     dJ = ((2.0 * (1.0 - theta)) * c23 * w) * J + (dD * w) * C
-    return float(np.dot(w, E_t)), dJ, D
+    return E_t, dJ, D
 
 
 def _jacobian_matrix(T, G, n_coords):

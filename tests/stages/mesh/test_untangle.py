@@ -119,3 +119,15 @@ def test_a_hopeless_run_stops_when_it_stalls(cube):
     assert out.rounds < 40
     full = U.untangle(T, G, w, B, c, Xb[inner].ravel(), patience=0, **kw)
     assert full.rounds == 40 and full.n_inverted >= out.n_inverted - 2
+
+
+def test_blocked_energy_is_the_whole_energy_bit_for_bit():
+    # the energy goes through the tets in cache-sized blocks: the same numbers as one pass over all
+    rng = np.random.default_rng(3)
+    nT = 20_001
+    J = np.ascontiguousarray(np.eye(3)[:, :, None] + 0.6 * rng.standard_normal((3, 3, nT)))
+    w = rng.random(nT)
+    whole = U._energy(J, w, 1e-3, 0.25, block=10**9)
+    for block in (64, 1000, 8192):
+        E, dJ, D = U._energy(J, w, 1e-3, 0.25, block=block)
+        assert E == whole[0] and np.array_equal(dJ, whole[1]) and np.array_equal(D, whole[2])
