@@ -99,7 +99,13 @@ def hex_reference_edge(P, H):
     return float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
 
 
-def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
+#: relative energy change per L-BFGS step at which hex-mesh untangling stops (the polycube keeps 1e-12):
+#: the kitten's postprocess took 41 s instead of 57 s; the minimum SJ, which hangs on one hex, moved
+#: both ways (kitten 0.100 -> 0.095, hexme_i10o 0.418 -> 0.403, fertility 0.132 -> 0.217)
+HEX_FTOL = 1e-10
+
+
+def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300, ftol: float = HEX_FTOL):
     """Untangle the points of the hex mesh (P, H) not ``fixed`` (corner tets, unit-cube reference).
 
     Parameters
@@ -107,6 +113,7 @@ def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
     P : (nP, 3) float64; H : (nH, 8) int32 VTK hexes; sj : (nH,) float64 their scaled Jacobians.
     fixed : (nP,) bool points that do not move (the boundary).
     rounds, iterations : int, eps rounds and L-BFGS iterations per round of :func:`untangle`.
+    ftol : float, relative energy change per L-BFGS step that ends a round (:data:`HEX_FTOL`).
 
     Returns
     -------
@@ -120,7 +127,7 @@ def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300):
     index = np.full((len(P), 3), -1, dtype=np.int64)
     index[free] = np.arange(3 * free.size).reshape(-1, 3)
     B, c = selection(index, P)
-    out = untangle(T, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations)
+    out = untangle(T, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations, ftol=ftol)
     sj_new = scaled_jacobian(out.X, H)
     if np.sum(sj_new <= 0) <= np.sum(sj <= 0) and sj_new.min() >= sj.min():
         return np.ascontiguousarray(out.X), sj_new, True
@@ -325,7 +332,7 @@ def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
 
 def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
              normalize: bool = True, tol_static: float = 1e-5, patience: int = 8,
-             prox=None, prox_center=None) -> UntangleOutcome:
+             prox=None, prox_center=None, ftol: float = 1e-12) -> UntangleOutcome:
     """Minimise the foldover-free elliptic energy over ``z`` with ``x = B z + c`` (L-BFGS, eps rounds).
 
     Parameters
@@ -345,6 +352,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     patience : int
         Stop after this many consecutive rounds in which inversions remain and neither their count fell
         nor the minimum determinant rose by 1 % (a stalled run only burns time; 0 disables).
+    ftol : float, relative energy change per L-BFGS step that ends a round.
     prox, prox_center : (nz,) float64, optional
         Weights and centre (default ``z0``) of a proximal term ``sum prox (z - prox_center)^2 / 2``
         added to the energy: it bounds how far the variables move (surface points sliding in tangent
@@ -415,7 +423,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
             rounds = 0
             break
         E_prev, _ = fun(z, eps)
-        z, E, nit = _lbfgs(lambda zz: fun(zz, eps), z, max_iter)
+        z, E, nit = _lbfgs(lambda zz: fun(zz, eps), z, max_iter, ftol=ftol)
         det = determinants(B @ z + c, T, G)
         min_det = float(det.min())
         log.append((eps, E, min_det, float((det <= 0).sum()), float(nit)))
