@@ -22,13 +22,13 @@ import numpy as np
 from .mesh import hexmesh
 from .mesh.adjacency import grow_vertices
 from .mesh import untangle as ut
-from .mesh.hex_quality import scaled_jacobian
+from .mesh.hex_quality import CORNER_NEIGHBOURS, corner_jacobians, scaled_jacobian
 from .mesh.projection import SurfaceProjector
 from .mesh.simplices import face_normals
 
 
 def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
-                           iterations: int = 300, slides: int = 4, proximal: float = 10.0):
+                           iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6):
     """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
 
     Parameters
@@ -42,6 +42,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     slides : int, slide-and-project passes at most.
     proximal : float, weight of the pull of slid points towards their start (per point: its corner-tet
         volume / edge^2); 0 lets them go as far as the untangler takes them.
+    stuck_rounds : int, eps rounds of the first, fixed-boundary untangling when an inverted hex corner
+        has boundary points only (no interior move can turn it: the slides must).
 
     Returns
     -------
@@ -51,7 +53,11 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
     on_surface[Q.ravel()] = True
-    P1, sj1, _ = ut.untangle_hexes(P, H, scaled_jacobian(P, H), on_surface, rounds=rounds, iterations=iterations)
+    # A hex corner of boundary points only cannot be turned with the boundary fixed: then that untangling
+    # just prepares the slides, in a few rounds (all 30 cost the kitten at 10 k hexes 100 s, folds left)
+    stuck = ((corner_jacobians(P, H) <= 0) & on_surface[H] & on_surface[H[:, CORNER_NEIGHBOURS]].all(axis=2)).any()
+    P1, sj1, _ = ut.untangle_hexes(P, H, scaled_jacobian(P, H), on_surface,
+                                   rounds=min(rounds, stuck_rounds) if stuck else rounds, iterations=iterations)
     n_bad = int(np.sum(sj1 <= 0))
     if n_bad == 0:
         return P1, 0

@@ -211,3 +211,31 @@ def closest_on(X, F, points):
 
     d2, _, C = igl.point_mesh_squared_distance(points, X, F.astype(np.int64))
     return C, np.sqrt(d2)
+
+
+def test_a_fold_of_boundary_points_only_goes_to_the_slides_early(box, monkeypatch):
+    """A point of a box edge pushed 1.5 cells along the edge folds a hex corner whose four points are all
+    on the boundary: the fixed-boundary untangling cannot turn it, so it runs a few rounds only
+    (``stuck_rounds``) before the boundary slides; a fold with an interior point gets every round."""
+    from stages.mesh import untangle as ut
+
+    m, X, F = box
+    rounds_used = []
+    real = ut.untangle_hexes
+    monkeypatch.setattr(ut, "untangle_hexes", lambda *a, **k: rounds_used.append(k["rounds"]) or real(*a, **k))
+    P = m.P.copy()
+    edge = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & np.isclose(P[:, 1], P[:, 1].min())
+                          & (P[:, 0] > 0.1) & (P[:, 0] < 0.9))
+    v = edge[np.argmin(np.abs(P[edge, 0] - 0.4))]
+    P[v, 0] += 0.3
+    assert (scaled_jacobian(P, m.H) <= 0).any()
+    P1, n_slid = release_boundary_folds(P, m.H, X, F, rounds=30, iterations=200)
+    assert rounds_used == [6]
+    assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
+    rounds_used.clear()
+    P = m.P.copy()
+    top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & (P[:, 0] > 0.1) & (P[:, 0] < 0.9)
+                         & (P[:, 1] > 0.1) & (P[:, 1] < 0.5))
+    P[top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))], 0] += 0.3
+    release_boundary_folds(P, m.H, X, F, rounds=30, iterations=200)
+    assert rounds_used == [30]
