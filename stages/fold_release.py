@@ -28,7 +28,8 @@ from .mesh.simplices import face_normals
 
 
 def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
-                           iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6):
+                           iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6,
+                           projector=None):
     """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
 
     Parameters
@@ -44,6 +45,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         volume / edge^2); 0 lets them go as far as the untangler takes them.
     stuck_rounds : int, eps rounds of the first, fixed-boundary untangling when an inverted hex corner
         has boundary points only (no interior move can turn it: the slides must).
+    projector : SurfaceProjector, optional, of (X, F, feature_edges) when the caller has one (its AABB
+        trees are then not built again).
 
     Returns
     -------
@@ -55,24 +58,23 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     on_surface[Q.ravel()] = True
     # A hex corner of boundary points only cannot be turned with the boundary fixed: then that untangling
     # just prepares the slides, in a few rounds (all 30 cost the kitten at 10 k hexes 100 s, folds left)
-    stuck = ((corner_jacobians(P, H) <= 0) & on_surface[H] & on_surface[H[:, CORNER_NEIGHBOURS]].all(axis=2)).any()
-    P1, sj1, _ = ut.untangle_hexes(P, H, scaled_jacobian(P, H), on_surface,
+    corners = corner_jacobians(P, H)
+    stuck = ((corners <= 0) & on_surface[H] & on_surface[H[:, CORNER_NEIGHBOURS]].all(axis=2)).any()
+    P1, sj1, _ = ut.untangle_hexes(P, H, corners.min(axis=1), on_surface,
                                    rounds=min(rounds, stuck_rounds) if stuck else rounds, iterations=iterations)
     n_bad = int(np.sum(sj1 <= 0))
     if n_bad == 0:
         return P1, 0
-    F64 = np.asarray(F, dtype=np.int64)
-    E64 = np.zeros((0, 2), np.int64) if feature_edges is None else np.asarray(feature_edges, dtype=np.int64)
+    if projector is None:
+        projector = SurfaceProjector(X, F, feature_edges)
     N, _ = face_normals(X, F)
     edge = ut.hex_reference_edge(P1, H)
     kind = np.zeros(len(P), dtype=np.int8)
-    kind[on_surface], corner_of = _feature_kind(P1[on_surface], X, E64, 0.25 * edge)
+    kind[on_surface], corner_of = _feature_kind(P1[on_surface], projector, 0.25 * edge)
     corner = np.full(len(P), -1)
     corner[on_surface] = corner_of
     folded = sj1 <= 0
     best, best_bad, Pk = None, n_bad, P1
-
-    projector = SurfaceProjector(X, F64, E64)
 
     def project(Z, ids):  # kinds 0 and 1 are ON_FACE and ON_FEATURE; corners go back to their corner
         out = projector.project(Z[ids], kind[ids])
@@ -119,18 +121,18 @@ def _near(H, bad, rings):
     return grow_vertices(H, near, rings)
 
 
-def _feature_kind(points, X, E, tol):
+def _feature_kind(points, projector, tol):
     """Where points on the input lie: kind (n,) int8, 0 on a face, 1 within ``tol`` of a feature edge of
-    ``E``, 2 within ``tol`` of a feature corner (a vertex with other than two feature edges); and
-    corner (n,) int, that corner's vertex id for kind 2 (-1 elsewhere)."""
-    import igl
+    the projector's input, 2 within ``tol`` of a feature corner (a vertex with other than two feature
+    edges); and corner (n,) int, that corner's vertex id for kind 2 (-1 elsewhere)."""
     from scipy.spatial import cKDTree
 
+    X, E = projector.X, projector.E
     kind = np.zeros(len(points), dtype=np.int8)
     corner = np.full(len(points), -1)
     if len(E) == 0 or len(points) == 0:
         return kind, corner
-    d2 = igl.point_mesh_squared_distance(points, X, E)[0]
+    d2 = projector.feature_squared_distances(points)
     kind[d2 < tol * tol] = 1
     degree = np.bincount(E.ravel(), minlength=len(X))
     corners = np.flatnonzero((degree > 0) & (degree != 2))

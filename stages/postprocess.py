@@ -174,14 +174,15 @@ def postprocess(
     released = bool(untangle and slide_rings > 0 and sj_in <= 0)
     cos_feat = np.cos(np.radians(feature_angle_deg))
     feat_E = _input_feature_edges(X, F, cos_feat)
+    projector = SurfaceProjector(X, F, feat_E)
     if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
         P, n_slid = release_boundary_folds(P, H, X, F, feat_E, rings=slide_rings, rounds=untangle_rounds,
-                                           iterations=untangle_iterations, proximal=slide_pull)
-    projector = SurfaceProjector(X, F, feat_E)
+                                           iterations=untangle_iterations, proximal=slide_pull,
+                                           projector=projector)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
-                   project=project, cos_feat=cos_feat, feat_E=feat_E, projector=projector)
+                   project=project, cos_feat=cos_feat, projector=projector)
     candidates = []
     if padding in ("auto", "off"):
         unpadded = _finish(P, H, X, F, 0, **dict(options, untangle=untangle and not released))
@@ -216,7 +217,7 @@ def postprocess(
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
-            untangle_iterations, optimize_sweeps, optimize_target, project, cos_feat, feat_E, projector):
+            untangle_iterations, optimize_sweeps, optimize_target, project, cos_feat, projector):
     """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
     sj = scaled_jacobian(P, H)
     Q, _ = hexmesh.boundary_quads(H)
@@ -226,7 +227,7 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     if untangle and len(H):
         P, sj, untangled = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
                                           iterations=untangle_iterations)
-    kind, curve_graph = _classify_boundary(P, Q, X, feat_E, cos_feat)
+    kind, curve_graph = _classify_boundary(P, Q, projector, cos_feat)
     done = 0
     if smoothing:
         P, sj, done = _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj,
@@ -256,14 +257,12 @@ def _input_feature_edges(X, F, cos_feat):
     return emap.E[two & (cosang < cos_feat)]
 
 
-def _classify_boundary(P, Q, X, feat_E, cos_feat):
+def _classify_boundary(P, Q, projector, cos_feat):
     """Kind of every point (0 = surface or interior, 1 = on a feature curve, 2 = fixed corner) and the curve graph.
 
     A hex boundary edge is a feature when its two quads meet at more than the feature angle and its
     midpoint lies on an input feature edge (within a quarter of its length).
     """
-    import igl
-
     nP = len(P)
     e = Q[:, hexmesh.QUAD_EDGES].reshape(-1, 2)
     q = np.repeat(np.arange(len(Q)), 4)
@@ -278,13 +277,12 @@ def _classify_boundary(P, Q, X, feat_E, cos_feat):
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     sharp = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) < cos_feat
     kind = np.zeros(nP, dtype=np.int8)
-    if not len(feat_E) or not sharp.any():
+    if not len(projector.E) or not sharp.any():
         return kind, sp.csr_matrix((nP, nP))
     cand = uE[sharp]
     mid = 0.5 * (P[cand[:, 0]] + P[cand[:, 1]])
     length = np.linalg.norm(P[cand[:, 1]] - P[cand[:, 0]], axis=1)
-    d2, _, _ = igl.point_mesh_squared_distance(mid, X, feat_E.astype(np.int64))
-    fe = cand[np.sqrt(d2) < 0.25 * length]
+    fe = cand[np.sqrt(projector.feature_squared_distances(mid)) < 0.25 * length]
     deg = np.bincount(fe.ravel(), minlength=nP)
     kind[deg == 2] = 1
     kind[(deg == 1) | (deg >= 3)] = 2

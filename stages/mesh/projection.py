@@ -62,6 +62,13 @@ class SurfaceProjector:
             return points.copy()
         return self._edges.squared_distance(self.X, self.E, points)[2]
 
+    def feature_squared_distances(self, points):
+        """(n,) squared distances to the feature edges (+inf when there are none)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if self._edges is None or not len(points):
+            return np.full(len(points), np.inf)
+        return self._edges.squared_distance(self.X, self.E, points)[0]
+
     def project(self, points, kind):
         """Points of kind ``ON_FACE`` onto the faces, ``ON_FEATURE`` onto the feature edges, others unchanged."""
         out = np.array(points, dtype=np.float64).reshape(-1, 3)

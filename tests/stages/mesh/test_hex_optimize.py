@@ -122,6 +122,8 @@ def test_projector_sends_each_kind_to_its_elements():
     assert np.allclose(SurfaceProjector(X, np.array([[0, 1, 2]])).onto_features(Z), Z)  # no feature edges
     C, face = proj.closest_faces(np.zeros((0, 3)))
     assert C.shape == (0, 3) and face.shape == (0,)
+    assert np.allclose(proj.feature_squared_distances(Z[:1]), [1.25])  # 0.5^2 + 1^2 to the edge y = z = 0
+    assert np.isinf(SurfaceProjector(X, np.array([[0, 1, 2]])).feature_squared_distances(Z[:1])).all()
 
 
 @pytest.mark.parametrize("n", [1, 2])
