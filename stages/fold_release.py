@@ -100,7 +100,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         # (the interior variables have no pull, so their entries of the centre do not matter)
         center = z0 + B.T @ (P1.ravel() - B @ z0 - c)
         slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
-                           prox_center=center, ftol=ut.HEX_FTOL).X
+                           prox_center=center, ftol=ut.HEX_FTOL, valid_rounds=ut.HEX_VALID_ROUNDS,
+                           sigma_min=ut.FAST_SIGMA_MIN).X
         n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))
         if n_slid_bad <= best_bad:  # ties: the later slide, closer to the surface
             best, best_bad, best_slide = slid, n_slid_bad, ids

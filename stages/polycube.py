@@ -23,7 +23,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 4
+VERSION = 5
 
 #: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
 #: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only
@@ -420,7 +420,8 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
         touches = region[corners_real].any(axis=1)
         c_all = c_dir + B_all[:, ~movable] @ z[~movable]
         out = elliptic.untangle(T_all[touches], G_all[touches], w_all[touches], B_all[:, movable], c_all,
-                                z[movable], theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations)
+                                z[movable], theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations,
+                                sigma_min=elliptic.FAST_SIGMA_MIN)
         z[movable] = out.z
         total_rounds += out.rounds
         if whole:

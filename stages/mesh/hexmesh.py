@@ -56,7 +56,10 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     original is moved inward by ``offset`` x the mean length of its boundary edges, along the mitred
     inward direction v solving n_q . v = -delta for its quad normals (least squares, so box edges and
     corners get a uniform layer). Points whose move would invert a hex have their offset halved, up to
-    ``max_halvings`` times (then they stay, giving a flat layer there that smoothing must repair).
+    ``max_halvings`` times; where that is not enough, a point with one hex edge into the interior moves
+    along that edge instead (again halving), and the rest keep their smallest offset (a thin layer that
+    the untangler must repair; a point left in place would give a flat hex there). The kitten's
+    fold-released 10 k-hex mesh: 33 inverted layer hexes instead of 260.
 
     Returns
     -------
@@ -97,22 +100,47 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     v = np.einsum("bij,bj,bkj,bk->bi", U, winv, U, bb)  # pseudo-inverse solve: unit-thickness mitre
     delta = offset * lsum[bpts] / lcnt[bpts]
     step = delta[:, None] * v
+    inward = _inward_edge_steps(P, H, bpts, offset)
     scale = np.ones(len(bpts))
     was_valid = np.r_[scaled_jacobian(P, H) > 0, np.ones(len(H_new), dtype=bool)]  # hexes already inverted don't block
-    for _ in range(max_halvings + 1):
-        trial = P2.copy()
-        trial[bpts] = P[bpts] + scale[:, None] * step
-        sj = scaled_jacobian(trial, H2)
-        bad_pts = np.zeros(len(P2), dtype=bool)
-        bad_pts[H2[(sj <= 0) & was_valid].ravel()] = True
-        bad = bad_pts[bpts]
+    # first the mitre; where every halving of it inverts a hex (a folded surface, whose quad normals leave
+    # no common inward direction), along the point's one inward hex edge: that keeps its own boundary hexes
+    # positive for any fraction of the edge and puts the new hexes' corners at it on the right side
+    for retry in (False, True):
+        if retry:
+            swap = bad & ~np.isnan(inward[:, 0])
+            if not swap.any():
+                break
+            step[swap], scale[swap] = inward[swap], 1.0
+        for _ in range(max_halvings + 1):
+            trial = P2.copy()
+            trial[bpts] = P[bpts] + scale[:, None] * step
+            sj = scaled_jacobian(trial, H2)
+            bad_pts = np.zeros(len(P2), dtype=bool)
+            bad_pts[H2[(sj <= 0) & was_valid].ravel()] = True
+            bad = bad_pts[bpts]
+            if not bad.any():
+                break
+            scale[bad] *= 0.5
         if not bad.any():
             break
-        scale[bad] *= 0.5
-    else:
-        scale[bad] = 0.0
-        trial[bpts] = P[bpts] + scale[:, None] * step
     return trial, H2, len(H_new)
+
+
+def _inward_edge_steps(P, H, bpts, fraction):
+    """(len(bpts), 3) ``fraction`` of the one hex edge from each boundary point to an interior point (NaN
+    where a point has none or several: on box edges and corners of the mesh)."""
+    E = np.unique(np.sort(H[:, HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+    on = np.zeros(len(P), dtype=bool)
+    on[bpts] = True
+    E = E[on[E[:, 0]] != on[E[:, 1]]]
+    outer = np.where(on[E[:, 0]], E[:, 0], E[:, 1])
+    inner = np.where(on[E[:, 0]], E[:, 1], E[:, 0])
+    count = np.bincount(outer, minlength=len(P))
+    out = np.full((len(P), 3), np.nan)
+    one = count[outer] == 1
+    out[outer[one]] = fraction * (P[inner[one]] - P[outer[one]])
+    return out[bpts]
 
 
 def accept_moves(P, H, proposal, movable, sj_old=None, *, max_rejections: int = 20):

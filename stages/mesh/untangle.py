@@ -99,13 +99,29 @@ def hex_reference_edge(P, H):
     return float(np.mean(np.linalg.norm(P[H[:, 1]] - P[H[:, 0]], axis=1)))
 
 
+#: a faster floor of sigma in the eps update (the paper's is 0.1, the default of :func:`untangle`). While
+#: tets stay inverted (min det << -eps) the energy rises as eps falls, sigma sits at its floor and eps
+#: shrinks by sqrt(1 - sigma_min) per round: 5 % with 0.1, 16 % with 0.3. It pays where the variables can
+#: undo the folds: the kitten's polycube (10 k-hex grid) took 22 eps rounds and 23 s instead of 50 rounds
+#: and 56 s, with a better worst tet (min det ratio 0.040 instead of 0.0067); its hex mesh's boundary slides
+#: (stages/fold_release.py) one pass of 16 rounds, 19 s, instead of three of 30, 76 s. Not for hexes
+#: with the boundary fixed, where the folds that remain cannot be undone: stiffer rounds, 2 x the time
+#: and a worse result (hexme_n10o's grid mesh: min SJ 0.121 instead of 0.264)
+FAST_SIGMA_MIN = 0.3
+
+#: rounds of hex-mesh untangling after the first valid one: the rest only smooth, at 300 L-BFGS
+#: iterations per round (the kitten's padded 10 k-hex mesh: 30 such rounds, 165 s, for a mean scaled
+#: Jacobian of 0.864 instead of 0.860 after 4)
+HEX_VALID_ROUNDS = 3
+
 #: relative energy change per L-BFGS step at which hex-mesh untangling stops (the polycube keeps 1e-12):
 #: the kitten's postprocess took 41 s instead of 57 s; the minimum SJ, which hangs on one hex, moved
 #: both ways (kitten 0.100 -> 0.095, hexme_i10o 0.418 -> 0.403, fertility 0.132 -> 0.217)
 HEX_FTOL = 1e-10
 
 
-def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300, ftol: float = HEX_FTOL):
+def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300, ftol: float = HEX_FTOL,
+                   valid_rounds: int | None = HEX_VALID_ROUNDS):
     """Untangle the points of the hex mesh (P, H) not ``fixed`` (corner tets, unit-cube reference).
 
     Parameters
@@ -114,6 +130,7 @@ def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300, 
     fixed : (nP,) bool points that do not move (the boundary).
     rounds, iterations : int, eps rounds and L-BFGS iterations per round of :func:`untangle`.
     ftol : float, relative energy change per L-BFGS step that ends a round (:data:`HEX_FTOL`).
+    valid_rounds : int, rounds after the first valid one (:data:`HEX_VALID_ROUNDS`; None: until static).
 
     Returns
     -------
@@ -127,7 +144,8 @@ def untangle_hexes(P, H, sj, fixed, *, rounds: int = 30, iterations: int = 300, 
     index = np.full((len(P), 3), -1, dtype=np.int64)
     index[free] = np.arange(3 * free.size).reshape(-1, 3)
     B, c = selection(index, P)
-    out = untangle(T, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations, ftol=ftol)
+    out = untangle(T, G, w, B, c, P[free].ravel(), max_rounds=rounds, max_iter=iterations, ftol=ftol,
+                   valid_rounds=valid_rounds)
     sj_new = scaled_jacobian(out.X, H)
     if np.sum(sj_new <= 0) <= np.sum(sj <= 0) and sj_new.min() >= sj.min():
         return np.ascontiguousarray(out.X), sj_new, True
@@ -332,7 +350,8 @@ def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
 
 def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
              normalize: bool = True, tol_static: float = 1e-5, patience: int = 8,
-             prox=None, prox_center=None, ftol: float = 1e-12) -> UntangleOutcome:
+             prox=None, prox_center=None, ftol: float = 1e-12, sigma_min: float = 0.1,
+             valid_rounds: int | None = None) -> UntangleOutcome:
     """Minimise the foldover-free elliptic energy over ``z`` with ``x = B z + c`` (L-BFGS, eps rounds).
 
     Parameters
@@ -353,6 +372,11 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         Stop after this many consecutive rounds in which inversions remain and neither their count fell
         nor the minimum determinant rose by 1 % (a stalled run only burns time; 0 disables).
     ftol : float, relative energy change per L-BFGS step that ends a round.
+    sigma_min : float, floor of sigma in the eps update (the paper's 0.1; :data:`FAST_SIGMA_MIN`).
+    valid_rounds : int, optional
+        Rounds allowed after the first one that ends with min det > 0 (default: until the energy is
+        static). From there on the rounds only lower the distortion, slowly on a large mesh with a
+        near-flat element (:data:`HEX_VALID_ROUNDS`).
     prox, prox_center : (nz,) float64, optional
         Weights and centre (default ``z0``) of a proximal term ``sum prox (z - prox_center)^2 / 2``
         added to the energy: it bounds how far the variables move (surface points sliding in tangent
@@ -366,7 +390,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     -----
     eps starts at sqrt(1e-12 + 0.04 min(det, 0)^2) and follows the paper's rule
     mu = (1 - sigma) chi_eps(min det), eps <- 2 sqrt(mu (mu - min det)) if min det < mu else 1e-10,
-    sigma = max(1 - E / E_prev, 0.1). Cost per evaluation O(nT), fully vectorised (the tet corner
+    sigma = max(1 - E / E_prev, sigma_min). Cost per evaluation O(nT), fully vectorised (the tet corner
     gather and the reference gradients are folded into one sparse matrix M from z to the 9 entries
     of every J, so an evaluation is two sparse mat-vecs plus elementwise vector algebra); the minimiser is a small numpy L-BFGS (:func:`_lbfgs`).
 
@@ -418,6 +442,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     rounds = 0
     log = []
     best, stalled = (np.inf, -np.inf), 0
+    valid_at = None
     for rounds in range(1, max_rounds + 1):
         if z.size == 0:  # nothing to move: the determinants are what they are
             rounds = 0
@@ -430,6 +455,10 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         if min_det > 0 and abs(E_prev - E) <= tol_static * abs(E):
             converged = True
             break
+        if min_det > 0 and valid_rounds is not None:
+            valid_at = rounds if valid_at is None else valid_at
+            if rounds - valid_at >= valid_rounds:
+                break
         n_inv = int((det <= 0).sum())
         if n_inv < best[0] or min_det > best[1] + 0.01 * abs(best[1]):
             best, stalled = (min(n_inv, best[0]), max(min_det, best[1])), 0
@@ -437,7 +466,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
             stalled += 1
             if patience and stalled >= patience:
                 break
-        sigma = max(1.0 - E / E_prev, 0.1) if E_prev > 0 else 0.1
+        sigma = max(1.0 - E / E_prev, sigma_min) if E_prev > 0 else sigma_min
         mu = (1.0 - sigma) * float(chi(np.array([min_det]), eps)[0])
         eps = 2.0 * np.sqrt(mu * (mu - min_det)) if min_det < mu else 1e-10
     x = B @ z + c

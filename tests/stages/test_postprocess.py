@@ -117,6 +117,26 @@ def test_pillow_adds_one_positive_hex_per_boundary_quad():
     assert np.allclose(P2[:8], 0.5 + (P - 0.5) * 0.6)  # mitred: every face moves in by 0.2
 
 
+def test_pillow_offsets_a_crumpled_point_along_its_inward_edge(monkeypatch):
+    """A 3 x 3 x 3 grid whose top surface is crumpled (every hex positive): at one point no halving of
+    the mitred offset keeps the new hexes positive (its quad normals leave no common inward direction).
+    Along the point's one hex edge into the interior the layer is positive everywhere."""
+    n = 3
+    idx = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
+    P = np.stack(np.meshgrid(*[np.arange(n + 1.0)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    i, j, k = (a.ravel() for a in np.meshgrid(*[np.arange(n)] * 3, indexing="ij"))
+    H = np.stack([idx[i, j, k], idx[i + 1, j, k], idx[i + 1, j + 1, k], idx[i, j + 1, k],
+                  idx[i, j, k + 1], idx[i + 1, j, k + 1], idx[i + 1, j + 1, k + 1], idx[i, j + 1, k + 1]], axis=1)
+    top = np.flatnonzero(P[:, 2] == n)
+    P[top] += np.random.default_rng(9855).normal(0.0, 0.45, (len(top), 3))
+    assert scaled_jacobian(P, H).min() > 0.04
+    P2, H2, _ = hexmesh.pillow(P, H)
+    assert (scaled_jacobian(P2, H2) > 0).all()
+    monkeypatch.setattr(hexmesh, "_inward_edge_steps", lambda P, H, bpts, f: np.full((len(bpts), 3), np.nan))
+    P3, H3, _ = hexmesh.pillow(P, H)  # the mitre alone
+    assert (scaled_jacobian(P3, H3) <= 0).sum() == 1
+
+
 def test_inputs_are_not_mutated(curved):
     m, X, F = curved
     P0, H0, X0 = m.P.copy(), m.H.copy(), X.copy()

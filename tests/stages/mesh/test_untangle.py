@@ -56,6 +56,29 @@ def test_untangles_one_inverted_vertex_with_fixed_boundary(cube):
     assert out.log.shape == (out.rounds, 5)
 
 
+def test_valid_rounds_bound_the_smoothing_after_the_first_valid_round(cube):
+    """Once min det > 0 the rounds only lower the distortion: ``valid_rounds`` caps them."""
+    X, T, F = cube
+    G, w = U.reference_gradients(X, T)
+    boundary = np.unique(F)
+    inner = np.setdiff1d(np.arange(len(X)), boundary)
+    rng = np.random.default_rng(5)
+    Xb = X.copy()
+    Xb[inner] += 0.15 * rng.standard_normal((len(inner), 3))
+    assert (U.determinants(Xb, T, G) <= 0).sum() > 0
+    index = -np.ones((len(X), 3), dtype=np.int64)
+    index[inner] = np.arange(3 * len(inner)).reshape(-1, 3)
+    B, c = U.selection(index, Xb)
+    kw = dict(max_iter=2, tol_static=0.0)  # short rounds, static only when nothing moves any more
+    free = U.untangle(T, G, w, B, c, Xb[inner].ravel(), max_rounds=25, **kw)
+    first_valid = int(np.argmax(free.log[:, 2] > 0)) + 1
+    assert free.log[first_valid - 1, 2] > 0 and free.rounds > first_valid + 2
+    for extra in (0, 2):
+        out = U.untangle(T, G, w, B, c, Xb[inner].ravel(), max_rounds=25, valid_rounds=extra, **kw)
+        assert out.n_inverted == 0 and out.rounds == first_valid + extra
+        assert np.array_equal(out.log, free.log[: out.rounds])
+
+
 def test_tied_variables_stay_tied(cube):
     """A shared variable (one plane) keeps all its coordinates equal, as the polycube needs."""
     X, T, F = cube
@@ -119,6 +142,27 @@ def test_a_hopeless_run_stops_when_it_stalls(cube):
     assert out.rounds < 40
     full = U.untangle(T, G, w, B, c, Xb[inner].ravel(), patience=0, **kw)
     assert full.rounds == 40 and full.n_inverted >= out.n_inverted - 2
+
+
+@pytest.mark.parametrize("sigma_min", [0.1, U.FAST_SIGMA_MIN])
+def test_stuck_rounds_shrink_eps_by_the_sigma_floor(cube, sigma_min):
+    """With a fold no move undoes, the energy rises as eps falls, so sigma sits at its floor and eps
+    shrinks by about sqrt(1 - sigma_min) per round (the polycube and the boundary slides use the faster
+    floor)."""
+    X, T, F = cube
+    G, w = U.reference_gradients(X, T)
+    boundary = np.unique(F)
+    inner = np.setdiff1d(np.arange(len(X)), boundary)
+    corner = boundary[np.argmin(np.linalg.norm(X[boundary], axis=1))]
+    Xb = X.copy()
+    Xb[corner] = [0.9, 0.9, 0.9]
+    index = -np.ones((len(X), 3), dtype=np.int64)
+    index[inner] = np.arange(3 * len(inner)).reshape(-1, 3)
+    B, c = U.selection(index, Xb)
+    out = U.untangle(T, G, w, B, c, Xb[inner].ravel(), max_rounds=8, patience=0, sigma_min=sigma_min)
+    assert out.n_inverted > 0 and out.rounds == 8
+    eps = out.log[:, 0]
+    assert eps[-4:] / eps[-5:-1] == pytest.approx(np.sqrt(1.0 - sigma_min), rel=0.03)
 
 
 def test_blocked_energy_is_the_whole_energy_bit_for_bit():
