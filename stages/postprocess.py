@@ -20,7 +20,7 @@
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
-triangulated hex boundary and the input surface, vertex-sampled both ways (igl.hausdorff), divided by
+triangulated hex boundary and the input surface, vertex-sampled both ways (libigl point-to-surface distances), divided by
 the bbox diagonal of the input surface.
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ from .fold_release import release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
-from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian
+from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian, surface_distances
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
@@ -329,14 +329,12 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     that ended too far stay fixed and the search is run again from the start (``attempts`` times, then
     only interior points move). Returns (P, sj, hausdorff_rel).
     """
-    import igl
     from scipy.spatial import cKDTree
 
     frozen = np.zeros(len(P), dtype=bool)
     if project and len(Q):
         T = quads_to_triangles(Q)
         used = np.unique(F)
-        diag = float(np.linalg.norm(X[used].max(axis=0) - X[used].min(axis=0)))
         limit = haus * (1.0 + haus_slack)
         edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
         boundary = np.unique(Q)
@@ -344,10 +342,10 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
         for _ in range(attempts):
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
                                           target, True, frozen)
-            haus2 = hausdorff_rel(P2, T, X, F)
+            d_hex, d, diag = surface_distances(P2, T, X, F)  # d: of the input vertices X[used]
+            haus2 = max(float(d_hex.max()), float(d.max())) / diag  # = hausdorff_rel(P2, T, X, F)
             if haus2 <= limit:
                 return P2, sj2, haus2
-            d = np.sqrt(igl.point_mesh_squared_distance(X[used], P2, T)[0])
             far = d > limit * diag
             if not far.any():  # the excess is a hex point off the input: no input vertex to guard
                 break

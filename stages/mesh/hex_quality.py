@@ -83,16 +83,27 @@ def quads_to_triangles(Q):
 def hausdorff_rel(PA, FA, VB, FB):
     """Symmetric vertex-to-surface Hausdorff distance between two triangle surfaces, / bbox diagonal of B.
 
-    Unreferenced vertices are removed first (``igl.hausdorff`` would sample them). libigl measures
-    max(min(va, B), min(vb, A)): vertices of one mesh against the other surface, both ways.
+    max(min(va, B), min(vb, A)) over the vertices referenced by FA and FB (as ``igl.hausdorff``, which
+    would also sample unreferenced vertices): see :func:`surface_distances`.
+    """
+    dA, dB, diag = surface_distances(PA, FA, VB, FB)
+    return max(float(dA.max(initial=0.0)), float(dB.max(initial=0.0))) / diag
+
+
+def surface_distances(PA, FA, VB, FB):
+    """Distances from the vertices of each triangle surface to the other one (libigl AABB trees).
+
+    Returns
+    -------
+    dA : distances of the vertices ``np.unique(FA)`` of A to the surface B; dB : of ``np.unique(FB)``
+    to A; diag : float, bounding-box diagonal of those vertices of B.
     """
     import igl
 
-    def clean(V, F):
-        V, F, _, _ = igl.remove_unreferenced(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64))
-        return V, F
-
-    VA, FA = clean(PA, FA)
-    VB, FB = clean(VB, FB)
-    diag = float(np.linalg.norm(VB.max(axis=0) - VB.min(axis=0)))
-    return float(igl.hausdorff(VA, FA, VB, FB)) / diag
+    PA, VB = np.asarray(PA, dtype=np.float64), np.asarray(VB, dtype=np.float64)
+    FA, FB = np.asarray(FA, dtype=np.int64), np.asarray(FB, dtype=np.int64)
+    ua, ub = np.unique(FA), np.unique(FB)
+    dA = np.sqrt(igl.point_mesh_squared_distance(PA[ua], VB, FB)[0])
+    dB = np.sqrt(igl.point_mesh_squared_distance(VB[ub], PA, FA)[0])
+    diag = float(np.linalg.norm(VB[ub].max(axis=0) - VB[ub].min(axis=0)))
+    return dA, dB, diag

@@ -27,7 +27,7 @@ from .simplices import tangent_frames
 
 #: the 8 corner tets of a VTK-ordered hex: (corner, neighbour along u, along v, along w), positive for a
 #: positively oriented hex; with the unit-cube reference each has the identity as reference frame
-HEX_CORNERS = np.array(
+HEX_CORNER_TETS = np.array(
     [[0, 1, 3, 4], [1, 2, 0, 5], [2, 3, 1, 6], [3, 0, 2, 7],
      [4, 7, 5, 0], [5, 4, 6, 1], [6, 5, 7, 2], [7, 6, 4, 3]],
     dtype=np.int32,
@@ -87,7 +87,7 @@ def hex_corner_tets(H, *, edge: float = 1.0):
     T : (8 nH, 4) int32 corner tets; G : (8 nH, 4, 3) float64; w : (8 nH,) float64 (edge^3 / 8 each).
     """
     H = np.asarray(H, dtype=np.int32)
-    T = H[:, HEX_CORNERS].reshape(-1, 4)
+    T = H[:, HEX_CORNER_TETS].reshape(-1, 4)
     g = np.vstack([-np.ones((1, 3)), np.eye(3)]) / edge  # corner frame = edge * I
     G = np.broadcast_to(g, (len(T), 4, 3)).copy()
     return T, G, np.full(len(T), edge**3 / 8.0)

@@ -60,3 +60,24 @@ def test_hausdorff_of_offset_surfaces():
     assert d == pytest.approx(expect, rel=1e-6)
     extra = np.vstack([V, [[100.0, 100.0, 100.0]]])  # an unreferenced far vertex is ignored
     assert hq.hausdorff_rel(extra, F, V, F) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_surface_distances_are_one_sided_per_referenced_vertex():
+    """A unit box and the same box with one face pushed out by 0.5: the pushed vertices are 0.5 from
+    the small box; of the small box's vertices only the centre of that face, now inside the big box, is
+    off it (0.5 from the pushed face). The guard of postprocess's optimiser reads these per-vertex
+    distances."""
+    from stages.mesh.shapes import box
+
+    V, F = box((1.0, 1.0, 1.0), edge=0.5)
+    W = V.copy()
+    W[np.isclose(V[:, 0], 1.0), 0] = 1.5
+    dA, dB, diag = hq.surface_distances(W, F, V, F)
+    assert len(dA) == len(np.unique(F)) and len(dB) == len(np.unique(F))
+    moved = np.isclose(W[np.unique(F), 0], 1.5)
+    assert np.allclose(dA[moved], 0.5) and np.allclose(dA[~moved], 0.0, atol=1e-12)
+    U = V[np.unique(F)]
+    inside = np.isclose(U[:, 0], 1.0) & (np.abs(U[:, 1:] - 0.5) < 0.4).all(axis=1)
+    assert inside.sum() == 1 and np.allclose(dB[inside], 0.5) and np.allclose(dB[~inside], 0.0, atol=1e-12)
+    assert diag == pytest.approx(np.sqrt(3.0))
+    assert hq.hausdorff_rel(W, F, V, F) == pytest.approx(0.5 / np.sqrt(3.0))
