@@ -20,8 +20,8 @@
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
-triangulated hex boundary and the input surface, vertex-sampled both ways (libigl point-to-surface distances), divided by
-the bbox diagonal of the input surface.
+triangulated hex boundary and the input surface, vertex-sampled both ways (libigl point-to-surface
+distances), divided by the bbox diagonal of the input surface.
 """
 from __future__ import annotations
 
