@@ -40,7 +40,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 10
+VERSION = 12
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,8 @@ def postprocess(
         Input boundary surface, outward.
     padding : {'auto', 'on', 'off'}
         One pillow layer under the boundary: 'on' always, 'off' never, 'auto' finishes the mesh both
-        ways and keeps the one with the higher min scaled Jacobian (then mean), because padding helps
+        ways and keeps the better (:func:`_better`: the higher min scaled Jacobian, unless the two are
+        within ``MIN_SJ_TIE``, then the higher mean), because padding helps
         where polycube edges land on smooth surface regions and costs quality on axis-aligned parts.
     padding_offset : float
         Inward offset of the old boundary, relative to its local mean edge length.
@@ -191,8 +192,10 @@ def postprocess(
     if padding in ("auto", "on"):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
         candidates.append(_finish(Pp, Hp, X, F, n_pad, **options))
-    best = max(candidates, key=lambda c: (c["quality"].inverted == 0, c["quality"].min_scaled_jacobian,
-                                          c["quality"].mean_scaled_jacobian))
+    best = candidates[0]
+    for other in candidates[1:]:
+        if _better(other["quality"], best["quality"]):
+            best = other
     q = best["quality"]
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -214,6 +217,25 @@ def postprocess(
     )
     return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
                              sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+#: min scaled Jacobians closer than this count as a tie between the padded and the unpadded mesh, which
+#: the mean then decides: the minimum hangs on the one worst hex and moves by a few hundredths with any
+#: change (bench history), the mean says how the meshes differ (the kitten at 10 k hexes: padded min SJ
+#: 0.036, mean 0.872, 47 hexes below 0.2; unpadded 0.045, 0.850, 158). The count of hexes below 0.2 as
+#: the tie-break instead was tried and is noise where it is small (hexme_i11o_s1: 1 against 2 hexes
+#: picked the padded mesh, mean 0.751 against 0.840)
+MIN_SJ_TIE = 0.02
+
+
+def _better(a: HexQuality, b: HexQuality) -> bool:
+    """Whether mesh quality ``a`` beats ``b``: no inverted hex first, then the higher min scaled
+    Jacobian unless the two are within :data:`MIN_SJ_TIE`, then the higher mean."""
+    if (a.inverted == 0) != (b.inverted == 0):
+        return a.inverted == 0
+    if abs(a.min_scaled_jacobian - b.min_scaled_jacobian) > MIN_SJ_TIE:
+        return a.min_scaled_jacobian > b.min_scaled_jacobian
+    return a.mean_scaled_jacobian > b.mean_scaled_jacobian
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
