@@ -222,7 +222,7 @@ def postprocess(
 #: min scaled Jacobians closer than this count as a tie between the padded and the unpadded mesh, which
 #: the mean then decides: the minimum hangs on the one worst hex and moves by a few hundredths with any
 #: change (bench history), the mean says how the meshes differ (the kitten at 10 k hexes: padded min SJ
-#: 0.036, mean 0.872, 47 hexes below 0.2; unpadded 0.045, 0.850, 158). The count of hexes below 0.2 as
+#: 0.034, mean 0.872, 56 hexes below 0.2; unpadded 0.045, 0.850, 148). The count of hexes below 0.2 as
 #: the tie-break instead was tried and is noise where it is small (hexme_i11o_s1: 1 against 2 hexes
 #: picked the padded mesh, mean 0.751 against 0.840)
 MIN_SJ_TIE = 0.02

@@ -82,7 +82,7 @@ def test_min_sj_within_the_tie_goes_to_the_higher_mean():
         return HexQuality(count=100, min_scaled_jacobian=min_sj, mean_scaled_jacobian=mean, inverted=inverted,
                           below_0_2=below, hausdorff_rel=0.01)
 
-    unpadded, padded = quality(0.045, 158, 0.850), quality(0.036, 47, 0.872)  # the kitten at 10 k hexes
+    unpadded, padded = quality(0.045, 148, 0.850), quality(0.034, 56, 0.872)  # the kitten at 10 k hexes
     assert _better(padded, unpadded) and not _better(unpadded, padded)
     assert not _better(quality(0.1796, 1, 0.751), quality(0.1799, 2, 0.840))  # hexme_i11o_s1
     far = quality(0.045 - 2 * MIN_SJ_TIE, 0, 0.99)
