@@ -23,7 +23,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 5
+VERSION = 6
 
 #: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
 #: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only

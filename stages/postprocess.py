@@ -40,7 +40,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 12
+VERSION = 13
 
 
 @dataclass(frozen=True)

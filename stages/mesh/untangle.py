@@ -348,6 +348,14 @@ def _lbfgs(fun, z, max_iter, memory=10, ftol=1e-12, gtol=1e-12):
     return z, E, it
 
 
+def _made_progress(n_inv, min_det, eps, best):
+    """Whether an eps round beat the best so far, ``best = (fewest inverted, highest min det)``: fewer
+    inverted tets, or a min det 1 % higher that is above -eps. Inverted tets held at the barrier scale
+    (min det <= -eps) follow eps down, so their min det "rises" every round with no real progress (a
+    kitten polycube: 2 tets at -1.5 to -3 x eps through two passes of 30 rounds, 108 s)."""
+    return n_inv < best[0] or (min_det > -eps and min_det > best[1] + 0.01 * abs(best[1]))
+
+
 def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, max_iter: int = 300,
              normalize: bool = True, tol_static: float = 1e-5, patience: int = 8,
              prox=None, prox_center=None, ftol: float = 1e-12, sigma_min: float = 0.1,
@@ -370,7 +378,8 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     tol_static : float, relative energy change below which a round with min det > 0 ends the loop.
     patience : int
         Stop after this many consecutive rounds in which inversions remain and neither their count fell
-        nor the minimum determinant rose by 1 % (a stalled run only burns time; 0 disables).
+        nor the minimum determinant rose by 1 % while above -eps (a stalled run only burns time; a min det
+        at or below -eps only follows eps down; 0 disables).
     ftol : float, relative energy change per L-BFGS step that ends a round.
     sigma_min : float, floor of sigma in the eps update (the paper's 0.1; :data:`FAST_SIGMA_MIN`).
     valid_rounds : int, optional
@@ -460,7 +469,7 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
             if rounds - valid_at >= valid_rounds:
                 break
         n_inv = int((det <= 0).sum())
-        if n_inv < best[0] or min_det > best[1] + 0.01 * abs(best[1]):
+        if _made_progress(n_inv, min_det, eps, best):
             best, stalled = (min(n_inv, best[0]), max(min_det, best[1])), 0
         elif n_inv:
             stalled += 1

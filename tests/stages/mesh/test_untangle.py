@@ -165,6 +165,14 @@ def test_stuck_rounds_shrink_eps_by_the_sigma_floor(cube, sigma_min):
     assert eps[-4:] / eps[-5:-1] == pytest.approx(np.sqrt(1.0 - sigma_min), rel=0.03)
 
 
+def test_a_min_det_that_only_follows_eps_down_is_no_progress():
+    best = (2, -0.0379)  # a kitten polycube's log: 2 tets inverted, min det about -3 x eps
+    assert not U._made_progress(2, -0.0313, 0.011, best)  # rose by 17 %, but below -eps
+    assert U._made_progress(2, -0.0050, 0.011, best)      # above -eps: real progress
+    assert U._made_progress(1, -0.0313, 0.011, best)      # one inverted tet fewer
+    assert not U._made_progress(2, -0.0378, 0.1, best)    # above -eps but less than 1 % higher
+
+
 def test_blocked_energy_is_the_whole_energy_bit_for_bit():
     # the energy goes through the tets in cache-sized blocks: the same numbers as one pass over all
     rng = np.random.default_rng(3)
