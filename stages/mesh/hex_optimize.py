@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .hex_quality import HEX_EDGES, scaled_jacobian, vertex_min_jacobian
+from .hex_quality import hex_edges, scaled_jacobian, vertex_min_jacobian
 from .simplices import tangent_frames
 
 #: mobility of a point: how many directions it may move in
@@ -145,7 +145,7 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
 
 def _point_edge_length(P, H):
     """(nP,) mean length of the hex edges at each point."""
-    E = np.unique(np.sort(H[:, HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+    E = hex_edges(H)
     lengths = np.linalg.norm(P[E[:, 1]] - P[E[:, 0]], axis=1)
     total = np.bincount(E.ravel(), np.repeat(lengths, 2), minlength=len(P))
     count = np.bincount(E.ravel(), minlength=len(P))

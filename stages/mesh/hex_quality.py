@@ -31,6 +31,11 @@ HEX_EDGES = np.array(
 )
 
 
+def hex_edges(H):
+    """(nE, 2) the edges of the hexes H, each once, as sorted point-id pairs."""
+    return np.unique(np.sort(np.asarray(H)[:, HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+
+
 def corner_jacobians(P, H):
     """(nH, 8) scaled Jacobian of every corner of every hex.
 

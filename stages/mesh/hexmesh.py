@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .hex_quality import HEX_EDGES, HEX_FACES, scaled_jacobian, vertex_min_jacobian
+from .hex_quality import HEX_EDGES, HEX_FACES, hex_edges, scaled_jacobian, vertex_min_jacobian
 
 
 def boundary_quads(H):
@@ -100,7 +100,6 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     v = np.einsum("bij,bj,bkj,bk->bi", U, winv, U, bb)  # pseudo-inverse solve: unit-thickness mitre
     delta = offset * lsum[bpts] / lcnt[bpts]
     step = delta[:, None] * v
-    inward = _inward_edge_steps(P, H, bpts, offset)
     scale = np.ones(len(bpts))
     was_valid = np.r_[scaled_jacobian(P, H) > 0, np.ones(len(H_new), dtype=bool)]  # hexes already inverted don't block
     # first the mitre; where every halving of it inverts a hex (a folded surface, whose quad normals leave
@@ -108,6 +107,7 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     # positive for any fraction of the edge and puts the new hexes' corners at it on the right side
     for retry in (False, True):
         if retry:
+            inward = _inward_edge_steps(P, H, bpts, offset)
             swap = bad & ~np.isnan(inward[:, 0])
             if not swap.any():
                 break
@@ -130,7 +130,7 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
 def _inward_edge_steps(P, H, bpts, fraction):
     """(len(bpts), 3) ``fraction`` of the one hex edge from each boundary point to an interior point (NaN
     where a point has none or several: on box edges and corners of the mesh)."""
-    E = np.unique(np.sort(H[:, HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+    E = hex_edges(H)
     on = np.zeros(len(P), dtype=bool)
     on[bpts] = True
     E = E[on[E[:, 0]] != on[E[:, 1]]]

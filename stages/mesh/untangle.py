@@ -460,7 +460,8 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         z, E, nit = _lbfgs(lambda zz: fun(zz, eps), z, max_iter, ftol=ftol)
         det = determinants(B @ z + c, T, G)
         min_det = float(det.min())
-        log.append((eps, E, min_det, float((det <= 0).sum()), float(nit)))
+        n_inv = int((det <= 0).sum())
+        log.append((eps, E, min_det, float(n_inv), float(nit)))
         if min_det > 0 and abs(E_prev - E) <= tol_static * abs(E):
             converged = True
             break
@@ -468,7 +469,6 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
             valid_at = rounds if valid_at is None else valid_at
             if rounds - valid_at >= valid_rounds:
                 break
-        n_inv = int((det <= 0).sum())
         if _made_progress(n_inv, min_det, eps, best):
             best, stalled = (min(n_inv, best[0]), max(min_det, best[1])), 0
         elif n_inv:

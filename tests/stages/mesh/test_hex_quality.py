@@ -81,3 +81,10 @@ def test_surface_distances_are_one_sided_per_referenced_vertex():
     assert inside.sum() == 1 and np.allclose(dB[inside], 0.5) and np.allclose(dB[~inside], 0.0, atol=1e-12)
     assert diag == pytest.approx(np.sqrt(3.0))
     assert hq.hausdorff_rel(W, F, V, F) == pytest.approx(0.5 / np.sqrt(3.0))
+
+
+def test_hex_edges_lists_each_shared_edge_once():
+    two = np.array([[0, 1, 2, 3, 4, 5, 6, 7], [4, 5, 6, 7, 8, 9, 10, 11]])  # stacked: they share a face
+    E = hq.hex_edges(two)
+    assert len(hq.hex_edges(two[:1])) == 12 and len(E) == 20
+    assert (E[:, 0] < E[:, 1]).all() and len(np.unique(E, axis=0)) == len(E)
