@@ -23,7 +23,12 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 6
+VERSION = 7
+
+#: a local untangling pass whose energy held more than this fraction of the tets counts as the whole-mesh
+#: pass: the kitten at 10 k hexes, 321 fold-overs spread over the model, had 81 % of them in its local pass
+#: and a whole-mesh pass after it (9 eps rounds, 18 s) left the same 2 inverted tets
+LOCAL_MAX_FRACTION = 0.5
 
 #: a refine-and-retry is tried only when at most this many tets and faces stay folded: a labelling that
 #: cannot be realised leaves many more (the unrepaired ring: 78 tets and 100 faces), and retrying it only
@@ -163,10 +168,11 @@ def _with_retries(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, m
     """:func:`_polycube`, repeated after :func:`_split_around` while a few tets or faces stay folded."""
     _require_one_sign_classes(len(X), F, L)
     best = None
+    warm = None
     for attempt in range(max(int(refine_retries), 0) + 1):
         try:
             res = _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_untangle_rounds,
-                            untangle_iterations, untangle_theta, untangle_rings)
+                            untangle_iterations, untangle_theta, untangle_rings, warm)
         except UntangleError as err:
             folds = err.n_inverted + err.n_flipped
             improved = best is None or folds < best[0]
@@ -177,7 +183,7 @@ def _with_retries(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, m
             if (not improved or attempt == refine_retries or not untangle or getattr(err, "mesh", None) is None
                     or folds > RETRY_MAX_FOLDS):
                 break
-            X, T, F, L, Y = _split_around(*err.mesh, err.bad_tets, err.flipped_faces)
+            X, T, F, L, Y, warm = _split_around(*err.mesh, err.bad_tets, err.flipped_faces)
             continue
         return dataclasses.replace(res, metrics=dataclasses.replace(res.metrics, refine_retries_used=attempt))
     _, err, at = best
@@ -187,20 +193,20 @@ def _with_retries(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, m
     raise err
 
 
-def _split_around(X, T, F, L, Y, bad_tets, flipped_faces):
+def _split_around(X, T, F, L, Y, P, bad_tets, flipped_faces):
     """Split every interior edge of the ``bad_tets`` and the longest chart-interior edge of every face in
-    ``flipped_faces``; returns the refined (X, T, F, L, Y)."""
+    ``flipped_faces``; returns the refined (X, T, F, L, Y, P), P (the failed polycube) interpolated."""
     n = len(X)
     E = np.sort(T[bad_tets][:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64)
     E = np.unique(E[~np.isin(E @ [n, 1], _face_edge_keys(F, n))], axis=0)
     if len(E):
-        r = refine.split_edges(X, T, F, L, E, attributes=(Y,))
-        X, T, F, L, Y = r.X, r.T, r.F, r.L, r.attributes[0]
+        r = refine.split_edges(X, T, F, L, E, attributes=(Y, P))
+        X, T, F, L, (Y, P) = r.X, r.T, r.F, r.L, r.attributes
     if len(flipped_faces):
         faces = np.zeros(len(F), dtype=bool)
         faces[flipped_faces[flipped_faces < len(F)]] = True  # the face ids of F before the tet splits
-        X, T, F, L, Y, _ = _split_frozen(X, T, F, L, Y, np.zeros(len(T), dtype=bool), faces)
-    return X, T, F, L, Y
+        X, T, F, L, (Y, P), _ = _split_frozen(X, T, F, L, (Y, P), np.zeros(len(T), dtype=bool), faces)
+    return X, T, F, L, Y, P
 
 
 def _require_one_sign_classes(nX, F, L):
@@ -264,28 +270,33 @@ def _class_start(idx, Y, F, L):
 
 
 def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_rounds, lbfgs_iterations,
-              theta, untangle_rings):
+              theta, untangle_rings, warm=None):
+    """One solve; ``warm`` (nX, 3), the polycube of a failed attempt on this mesh, replaces the ARAP
+    iterations as the untangler's start (a retry after refinement: the attempt's few folds are all
+    that is left to undo, and ARAP from Y would recreate the hundreds it had already undone)."""
     ell = mean_edge_length(X, F)
     n_split, n_frozen, n_flat, n_cent = 0, 0, 0, 0
+    attributes = (Y,) if warm is None else (Y, warm)
     for _ in range(4):
-        ref = refine.refine_for_polycube(X, T, F, L, attributes=(Y,), split_tied=split_tied,
+        ref = refine.refine_for_polycube(X, T, F, L, attributes=attributes, split_tied=split_tied,
                                          split_flat=split_flat)
         res = ref.mesh
-        X, T, F, L, (Y,) = res.X, res.T, res.F, res.L, res.attributes
+        X, T, F, L, attributes = res.X, res.T, res.F, res.L, res.attributes
         n_split += res.n_split - ref.n_centroids
         n_flat += ref.n_flat_split
         n_cent += ref.n_centroids
         if not (untangle and split_flat):
             break
-        frozen, frozen_faces = _frozen_tets(X, T, F, L, Y)
+        frozen, frozen_faces = _frozen_tets(X, T, F, L, attributes[0])
         if not (frozen.any() or frozen_faces.any()):
             break
         n_frozen += int(frozen.sum() + frozen_faces.sum())
-        X, T, F, L, Y, k = _split_frozen(X, T, F, L, Y, frozen, frozen_faces)
+        X, T, F, L, attributes, k = _split_frozen(X, T, F, L, attributes, frozen, frozen_faces)
         n_split += k
+    Y = attributes[0]
     nX = len(X)
     idx, n_planes = _variables(nX, F, L)
-    z = _class_start(idx, Y, F, L)
+    z = _class_start(idx, Y if warm is None else attributes[1], F, L)
 
     G, vol = tet_gradients(X, T)
     K = stiffness(G, vol, T, nX)
@@ -295,7 +306,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
     # one variable per axis pinned (translation); one factorisation per axis reused by every iteration
     systems = [sparse.eliminate((Bs[d].T @ K @ Bs[d]).tocsr(), [0]) for d in range(3)]
     P = Y
-    for _ in range(iterations):
+    for _ in range(iterations if warm is None else 0):
         R = fit_rotations(deformation_gradients(G, P, T))
         b = gradient_rhs(G, vol, T, nX, R)
         for d in range(3):
@@ -321,7 +332,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
     if n_inv or n_flip:
         flat = refine.flat_tets(nX, T, F, L)
         err = _untangle_error(P, T, F, L, face2chart, det, flipped, ran, flat)
-        err.mesh = (X, T, F, L, Y)  # the refined mesh, for a retry
+        err.mesh = (X, T, F, L, Y, P)  # the refined mesh and its folded polycube, for a retry
         err.bad_tets, err.flipped_faces = np.flatnonzero(det <= 0), np.flatnonzero(flipped)
         raise err
     if strict.ON:
@@ -379,7 +390,8 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
     Fold-overs are local: the free variables of the vertices within ``rings`` tet rings of the
     inverted tets and flipped faces move, with only the tets touching them in the energy (a few
     thousand tets instead of the whole mesh); if inversions remain, the whole mesh is untangled from
-    there. Returns (z, total eps rounds).
+    there, unless the local pass already had most of the mesh (:data:`LOCAL_MAX_FRACTION`). Returns
+    (z, total eps rounds).
     """
     nX, nF = len(X), len(F)
     # block_diag rows are ordered (axis, vertex); the untangler wants x[3 i + d]
@@ -413,11 +425,11 @@ def _untangle(X, T, F, L, G, vol, Bs, z, fixed, ell, theta, max_rounds, lbfgs_it
         region = np.zeros(nX, dtype=bool)
         region[corners_real[bad].ravel()] = True
         region = grow_vertices(T, region, r)
-        whole = bool(region.all())
         movable = ~fixed & ((var_vertex < 0) | region[np.maximum(var_vertex, 0)])
         if not movable.any():
             return z, total_rounds
         touches = region[corners_real].any(axis=1)
+        whole = bool(region.all()) or touches.mean() > LOCAL_MAX_FRACTION
         c_all = c_dir + B_all[:, ~movable] @ z[~movable]
         out = elliptic.untangle(T_all[touches], G_all[touches], w_all[touches], B_all[:, movable], c_all,
                                 z[movable], theta=theta, max_rounds=max_rounds, max_iter=lbfgs_iterations,
@@ -471,9 +483,10 @@ def _face_edge_keys(F, n):
     return fe[:, 0] * n + fe[:, 1]
 
 
-def _split_frozen(X, T, F, L, Y, frozen, frozen_faces):
+def _split_frozen(X, T, F, L, attributes, frozen, frozen_faces):
     """Split the longest interior edge of every frozen tet (its midpoint is free; centroids if none)
-    and the longest chart-interior edge of every frozen face (the midpoint is free in the plane)."""
+    and the longest chart-interior edge of every frozen face (the midpoint is free in the plane);
+    returns (X, T, F, L, attributes interpolated, edges split)."""
     n = len(X)
     fkey = _face_edge_keys(F, n)
     bkeys = np.unique(fkey)
@@ -488,10 +501,10 @@ def _split_frozen(X, T, F, L, Y, frozen, frozen_faces):
     E2, _ = _longest_allowed(X, F[frozen_faces], np.array([[0, 1], [1, 2], [2, 0]]), k_sorted[first][same], n)
     E = np.concatenate([E, E2])
     if len(E):
-        res = refine.split_edges(X, T, F, L, E, attributes=(Y,))
+        res = refine.split_edges(X, T, F, L, E, attributes=attributes)
     else:
-        res = refine.split_tets(X, T, F, L, np.flatnonzero(frozen)[~has], attributes=(Y,))
-    return res.X, res.T, res.F, res.L, res.attributes[0], res.n_split
+        res = refine.split_tets(X, T, F, L, np.flatnonzero(frozen)[~has], attributes=attributes)
+    return res.X, res.T, res.F, res.L, res.attributes, res.n_split
 
 
 def _straighten_boundaries(X, F, L, idx, z, is_plane):

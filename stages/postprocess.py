@@ -14,7 +14,8 @@
 4. Min-SJ optimisation: the points of the hexes below ``optimize_target`` search for the move that most
    raises the minimum SJ of their hexes (stages/mesh/hex_optimize.py; interior points in 3D, surface
    points in their tangent plane then onto the input, feature-curve points along the curve), keeping
-   the Hausdorff distance within 5 % of what it was. Smoothing pulls towards the mean shape; this aims
+   the Hausdorff distance within 5 % of what it was; a second search may free the feature points of the
+   worst hexes to leave their curve (``release_features_below``). Smoothing pulls towards the mean shape; this aims
    at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50, cube_minus_sphere 0.28
    -> 0.54, the kitten 0.017 -> 0.079).
 
@@ -35,12 +36,13 @@ from .fold_release import release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
-from .mesh.hex_quality import hausdorff_rel, quads_to_triangles, scaled_jacobian, surface_distances
+from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, scaled_jacobian, surface_distances,
+                               vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 13
+VERSION = 14
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,7 @@ def postprocess(
     untangle_iterations: int = 300,
     optimize: bool = True,
     optimize_target: float = 0.5,
+    release_features_below: float = 0.2,
     optimize_sweeps: int = 30,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
@@ -137,6 +140,16 @@ def postprocess(
         Hexes below this scaled Jacobian have their points optimised.
     optimize_sweeps : int
         Passes of the optimiser at most.
+    release_features_below : float
+        When the mesh has hexes below this scaled Jacobian, the optimiser runs a second time from the
+        same start with the feature-curve points of those hexes free to leave their curve (two moves along
+        it, six in the tangent plane then onto the input), and the run with the higher minimum is kept
+        (0 disables). Where a polycube corner lands on a smooth feature curve, one quad has two edges on
+        the curve and a corner of about 180 degrees there, which no move along the curve opens
+        (postprocess on the bench's raw meshes: hexme_s16o_torus min SJ 0.041 -> 0.501, hexme_i15o_s8
+        0.187 -> 0.486, hexme_n05o 0.282 -> 0.456, hexme_i03o 0.250 -> 0.367, hexme_i01o 0.136 -> 0.229;
+        no model lower). Released in the only run, the same points lost on cylinders whose Hausdorff
+        guard has room (min SJ 0.30 -> 0.16): the greedy search then spends the moves elsewhere.
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -183,6 +196,7 @@ def postprocess(
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
+                   release_features_below=release_features_below,
                    project=project, cos_feat=cos_feat, projector=projector)
     candidates = []
     if padding in ("auto", "off"):
@@ -239,7 +253,8 @@ def _better(a: HexQuality, b: HexQuality) -> bool:
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
-            untangle_iterations, optimize_sweeps, optimize_target, project, cos_feat, projector):
+            untangle_iterations, optimize_sweeps, optimize_target, release_features_below, project, cos_feat,
+            projector):
     """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
     sj = scaled_jacobian(P, H)
     Q, _ = hexmesh.boundary_quads(H)
@@ -256,8 +271,13 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
                               smoothing_iterations, smoothing_step, project)
     haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     if optimize_sweeps:
-        P, sj, haus = _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
-                                optimize_sweeps, optimize_target, project)
+        args = (P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, optimize_sweeps, optimize_target)
+        release = project and sj.min() < release_features_below  # then a second search, feature points released
+        P, sj, haus = _optimize(*args, 0.0, project)
+        if release:
+            P2, sj2, haus2 = _optimize(*args, release_features_below, project)
+            if sj2.min() > sj.min():
+                P, sj, haus = P2, sj2, haus2
     quality = HexQuality(
         count=len(H),
         min_scaled_jacobian=float(sj.min()) if len(sj) else 0.0,
@@ -341,8 +361,8 @@ def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, s
     return P, sj, done
 
 
-def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, project,
-              *, haus_slack: float = 0.05, attempts: int = 4):
+def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, release_below,
+              project, *, haus_slack: float = 0.05, attempts: int = 4):
     """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
 
     A boundary slide near an input corner that no hex corner reached moves the hex surface further from
@@ -363,7 +383,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
         tree = cKDTree(P[boundary])
         for _ in range(attempts):
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
-                                          target, True, frozen)
+                                          target, release_below, True, frozen)
             d_hex, d, diag = surface_distances(P2, T, X, F)  # d: of the input vertices X[used]
             haus2 = max(float(d_hex.max()), float(d.max())) / diag  # = hausdorff_rel(P2, T, X, F)
             if haus2 <= limit:
@@ -373,11 +393,13 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
                 break
             for near in tree.query_ball_point(X[used][far], d[far] + edge):
                 frozen[boundary[near]] = True
-    P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, False, frozen)
+    P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below,
+                                False, frozen)
     return P, sj, haus
 
 
-def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, slide, frozen):
+def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below, slide,
+                     frozen):
     """One run of the pattern search: interior points free, boundary points sliding (``slide``) or fixed,
     ``frozen`` points fixed; returns (P, sj, sweeps done)."""
     nP = len(P)
@@ -386,11 +408,15 @@ def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, swee
     if slide:
         mobility[on_surface & (kind == 0)] = opt.IN_SURFACE
         mobility[on_surface & (kind == 1)] = opt.ALONG_CURVE
+        if release_below > 0:  # a feature point of a poor hex may also leave its curve
+            poor = vertex_min_jacobian(sj, H, nP) < release_below
+            mobility[on_surface & (kind == 1) & poor] = opt.CURVE_OR_SURFACE
     mobility[frozen] = opt.FIXED
     onto = np.full(nP, -1, dtype=np.int8)
     onto[mobility == opt.IN_SURFACE] = ON_FACE
     onto[mobility == opt.ALONG_CURVE] = ON_FEATURE
-    on_curve = np.flatnonzero(mobility == opt.ALONG_CURVE)
+    released = mobility == opt.CURVE_OR_SURFACE
+    on_curve = np.flatnonzero((mobility == opt.ALONG_CURVE) | released)
     ends = curve_graph[on_curve].indices.reshape(-1, 2)  # a curve point has its two curve neighbours
 
     def directions(Z, ids):
@@ -399,7 +425,9 @@ def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, swee
         tangents[on_curve] = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
         return opt.pattern_directions(mobility[ids], hexmesh.point_normals(Z, Q, nP)[ids], tangents[ids])
 
-    def land(Z, ids):
-        return projector.project(Z, onto[ids])
+    def land(Z, ids, k):
+        where = onto[ids]
+        where[released[ids]] = ON_FEATURE if k < opt.CURVE_MOVES else ON_FACE
+        return projector.project(Z, where)
 
     return opt.raise_min_jacobian(P, H, sj, mobility, directions, land, target=target, sweeps=sweeps)

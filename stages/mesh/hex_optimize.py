@@ -22,8 +22,12 @@ import scipy.sparse as sp
 from .hex_quality import hex_edges, scaled_jacobian, vertex_min_jacobian
 from .simplices import tangent_frames
 
-#: mobility of a point: how many directions it may move in
-FIXED, ALONG_CURVE, IN_SURFACE, FREE = 0, 1, 2, 3
+#: mobility of a point: how many directions it may move in (CURVE_OR_SURFACE: a feature-curve point that
+#: may also leave its curve: two moves along the curve, six in the tangent plane)
+FIXED, ALONG_CURVE, IN_SURFACE, FREE, CURVE_OR_SURFACE = 0, 1, 2, 3, 4
+
+#: the trial directions of a CURVE_OR_SURFACE point that stay on its curve
+CURVE_MOVES = 2
 
 _DIAGONALS = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)]) / np.sqrt(3.0)
 _ANGLES = np.arange(8) * (np.pi / 4.0)
@@ -31,7 +35,8 @@ _ANGLES = np.arange(8) * (np.pi / 4.0)
 
 def pattern_directions(mobility, normals, tangents):
     """(n, 8, 3) unit trial directions per point: cube diagonals (FREE), 8 directions in the plane
-    orthogonal to ``normals`` (IN_SURFACE), plus and minus ``tangents`` (ALONG_CURVE, the other 6 zero)."""
+    orthogonal to ``normals`` (IN_SURFACE), plus and minus ``tangents`` (ALONG_CURVE, the other 6 zero;
+    CURVE_OR_SURFACE: the other 6 in the plane, 60 degrees apart)."""
     mobility = np.asarray(mobility)
     n = len(mobility)
     out = np.zeros((n, 8, 3))
@@ -40,7 +45,13 @@ def pattern_directions(mobility, normals, tangents):
     if surf.any():
         t1, t2 = tangent_frames(normals[surf])
         out[surf] = (np.cos(_ANGLES)[None, :, None] * t1[:, None] + np.sin(_ANGLES)[None, :, None] * t2[:, None])
-    curve = mobility == ALONG_CURVE
+    both = mobility == CURVE_OR_SURFACE
+    if both.any():
+        t1, t2 = tangent_frames(normals[both])
+        angles = np.arange(8 - CURVE_MOVES) * (2.0 * np.pi / (8 - CURVE_MOVES))
+        out[both, CURVE_MOVES:] = (np.cos(angles)[None, :, None] * t1[:, None]
+                                   + np.sin(angles)[None, :, None] * t2[:, None])
+    curve = (mobility == ALONG_CURVE) | both
     out[curve, 0] = tangents[curve]
     out[curve, 1] = -tangents[curve]
     return out
@@ -75,10 +86,11 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
     Parameters
     ----------
     P : (nP, 3) float64; H : (nH, 8) int VTK hexes; sj : (nH,) float64 their scaled Jacobians.
-    mobility : (nP,) int, FIXED / ALONG_CURVE / IN_SURFACE / FREE.
+    mobility : (nP,) int, FIXED / ALONG_CURVE / IN_SURFACE / FREE / CURVE_OR_SURFACE.
     directions : callable ``(P, ids) -> (len(ids), 8, 3)`` unit trial directions (:func:`pattern_directions`).
-    project : callable ``(Z, ids) -> (len(ids), 3)``: where the points ``ids`` moved to ``Z`` (len(ids), 3) land
-        (onto the surface or a feature curve; the identity for interior points).
+    project : callable ``(Z, ids, k) -> (len(ids), 3)``: where the points ``ids`` moved to ``Z`` (len(ids), 3)
+        along their trial direction ``k`` land (onto the surface or a feature curve; the identity for
+        interior points; a CURVE_OR_SURFACE point onto its curve for k < CURVE_MOVES, else the surface).
     target : float, points of hexes below this quality are optimised.
     sweeps : int, passes at most (stops earlier when no point moves).
     step, min_step : float, initial step and the step below which a point stops, relative to the mean
@@ -124,7 +136,7 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
             start = P[S].copy()
             best_pos, best_sj = start.copy(), sj[hexes].copy()
             for k in range(trial_dirs.shape[1]):
-                P[S] = project(start + length[S, None] * trial_dirs[members, k], S)
+                P[S] = project(start + length[S, None] * trial_dirs[members, k], S, k)
                 values = scaled_jacobian(P, H[hexes])
                 low, inverted, f = score(values)
                 better = (low >= base_low - 1e-12) & (inverted <= base_inverted) & (f > best + 1e-9)

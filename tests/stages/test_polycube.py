@@ -1,5 +1,6 @@
 """Tests of the polycube (position-driven) deformation stage (stages/polycube.py)."""
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -115,6 +116,9 @@ def test_sphere_is_untangled_after_splitting_around_the_left_over_inversions():
     res = polycube(X, T, F, L, X)
     assert_valid_polycube(res, 2.0)
     assert res.metrics.refine_retries_used == 1 and len(res.X) > len(X)
+    # the retry starts from the failed attempt's polycube, where only the split folds are left to undo
+    # (2 eps rounds; solving again from ARAP took 9)
+    assert res.metrics.untangle_rounds <= 3
 
 
 @pytest.mark.slow
@@ -164,7 +168,7 @@ def test_frozen_tets_are_refined():
     assert tets_frozen.all() and faces_frozen.all()
     # at the start only the forced-flat tet is degenerate (the others start positive and stay so)
     assert _frozen_tets(X, T, F, L, X)[0].tolist() == [False] * 6 + [True]
-    X2, T2, F2, L2, Y2, k = _split_frozen(X, T, F, L, X + 1.0, tets_frozen, faces_frozen)
+    X2, T2, F2, L2, (Y2,), k = _split_frozen(X, T, F, L, (X + 1.0,), tets_frozen, faces_frozen)
     assert k > 0 and np.allclose(Y2, X2 + 1.0) and (tet_volumes(X2, T2) > 0).all()
     tets_frozen, faces_frozen = _frozen_tets(X2, T2, F2, L2)
     assert not tets_frozen.any() and faces_frozen.sum() < len(F)
@@ -184,6 +188,31 @@ def test_local_untangling_of_a_folded_interior_vertex(rings):
     res = polycube(X, T, F, L, Y, iterations=0, untangle_rings=rings)
     assert_valid_polycube(res, float(np.sqrt(3.0)))
     assert res.metrics.untangled and res.metrics.n_inverted_before_untangle > 0
+
+
+@pytest.mark.parametrize("rings, passes", [(1, 2), (1000, 1)])
+def test_a_local_pass_over_most_of_the_mesh_is_not_repeated_on_the_whole(monkeypatch, rings, passes):
+    """An untangler that cannot undo the fold (stubbed: returns its start) gets a second, whole-mesh pass
+    only when the local region held at most LOCAL_MAX_FRACTION of the tets; the polycube then fails."""
+    import stages.polycube as pc
+
+    X, T, F = tets(*shapes.box((3.0, 1.0, 1.0), edge=0.2))  # the fold at one end
+    L = closest_labels(X, F)
+    inner = np.setdiff1d(np.arange(len(X)), F.ravel())
+    Y = X.copy()
+    Y[inner[np.argmin(np.linalg.norm(X[inner] - 0.5, axis=1))]] += np.array([0.35, 0.2, 0.1])
+    sizes = []
+
+    def stuck(T_, G, w, B, c, z0, **kw):
+        sizes.append(len(T_))
+        return SimpleNamespace(z=z0, rounds=1)
+
+    monkeypatch.setattr(pc.elliptic, "untangle", stuck)
+    with pytest.raises(UntangleError):
+        polycube(X, T, F, L, Y, iterations=0, untangle_rings=rings, refine_retries=0)
+    assert len(sizes) == passes
+    if passes == 2:  # a small local pass, then the whole mesh (tets and ghost tets)
+        assert sizes[0] <= pc.LOCAL_MAX_FRACTION * sizes[1] and sizes[1] == len(T) + len(F)
 
 
 def test_opposite_labels_in_one_plane_class_are_rejected():

@@ -105,7 +105,7 @@ def test_inverted_hexes_fail_the_stage_unless_allowed(box):
     P = m.P.copy()
     interior = np.setdiff1d(np.arange(len(P)), hexmesh.boundary_quads(m.H)[0].ravel())
     P[interior[0]] += 3.0 * (P[m.H[0, 6]] - P[m.H[0, 0]]) + 5.0  # fold a hex through its neighbours
-    kw = dict(padding="off", untangle=False, smoothing=False)
+    kw = dict(padding="off", untangle=False, smoothing=False, optimize=False)
     with pytest.raises(StageFailedError, match="hexes remain inverted"):
         postprocess(P, m.H, X, F, **kw)
     p = postprocess(P, m.H, X, F, allow_inverted=True, **kw)
@@ -273,3 +273,37 @@ def test_a_fold_of_boundary_points_only_goes_to_the_slides_early(box, monkeypatc
     P[top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))], 0] += 0.3
     release_boundary_folds(P, m.H, X, F, rounds=30, iterations=200)
     assert rounds_used == [30]
+
+
+@pytest.mark.slow
+def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_dir, tmp_path):
+    """hexme_s16o_torus (deterministic tetgen tet mesh, ~1 500 hexes asked): polycube corners land on its
+    smooth rims, where a quad has two edges on the rim and a corner of about 180 degrees. Kept on their
+    curves the rim points leave min SJ 0.036; the second search, with the feature points of hexes below
+    0.2 free to leave their curve, reaches 0.379, with the Hausdorff distance within the guard."""
+    from pipeline import cli, io
+
+    path = surfaces_dir / "hexme_s16o_torus.obj"
+    out = tmp_path / "s16"
+    assert cli.main(["run", "--input", str(path), "--out", str(out), "--until", "mapback", "-q",
+                     "--set", "tetrahedralize.backend=tetgen", "--set", "voxelize.target_count=1500"]) == 0
+    raw = np.load(out / "07_mapback" / "result.npz")
+    surface = io.load_input(path)
+    kept = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.0).metrics.hex
+    freed = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.2).metrics.hex
+    assert kept.min_scaled_jacobian < 0.1 and freed.min_scaled_jacobian > 0.3
+    assert freed.inverted == 0 and freed.hausdorff_rel <= 1.05 * kept.hausdorff_rel
+
+
+def test_a_released_curve_point_tries_its_curve_and_its_surface():
+    """CURVE_OR_SURFACE: the first CURVE_MOVES trial directions run along the curve tangent, the others
+    lie in the tangent plane; the search lands them on the curve and on the surface respectively."""
+    from stages.mesh import hex_optimize as opt
+
+    n = np.array([[0.0, 0.0, 1.0]])
+    t = np.array([[1.0, 0.0, 0.0]])
+    d = opt.pattern_directions(np.array([opt.CURVE_OR_SURFACE]), n, t)[0]
+    assert np.allclose(d[:opt.CURVE_MOVES], [[1, 0, 0], [-1, 0, 0]])
+    rest = d[opt.CURVE_MOVES:]
+    assert np.allclose(np.linalg.norm(rest, axis=1), 1.0) and np.allclose(rest[:, 2], 0.0)
+    assert len(np.unique(np.round(rest, 6), axis=0)) == 8 - opt.CURVE_MOVES

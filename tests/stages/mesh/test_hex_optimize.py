@@ -26,7 +26,7 @@ def free_directions(P, ids):
     return opt.pattern_directions(np.full(len(ids), opt.FREE), np.zeros((len(ids), 3)), np.zeros((len(ids), 3)))
 
 
-def stay(Z, ids):
+def stay(Z, ids, k):
     return Z
 
 
@@ -87,7 +87,7 @@ def test_a_point_sliding_in_a_face_stays_on_it():
     def directions(Z, ids):
         return opt.pattern_directions(mobility[ids], up[ids], np.zeros((len(ids), 3)))
 
-    def onto_plane(Z, ids):
+    def onto_plane(Z, ids, k):
         out = Z.copy()
         out[mobility[ids] == opt.IN_SURFACE, 2] = 0.0
         return out
