@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 14
+VERSION = 15
 
 
 @dataclass(frozen=True)
@@ -141,15 +141,16 @@ def postprocess(
     optimize_sweeps : int
         Passes of the optimiser at most.
     release_features_below : float
-        When the mesh has hexes below this scaled Jacobian, the optimiser runs a second time from the
-        same start with the feature-curve points of those hexes free to leave their curve (two moves along
-        it, six in the tangent plane then onto the input), and the run with the higher minimum is kept
-        (0 disables). Where a polycube corner lands on a smooth feature curve, one quad has two edges on
+        When feature-curve points have hexes below this scaled Jacobian, the optimiser runs a second time
+        from the same start with those points free to leave their curve (two moves along it, six in the
+        tangent plane then onto the input), and the run with the higher minimum is kept (0 disables). Where a polycube corner lands on a smooth feature curve, one quad has two edges on
         the curve and a corner of about 180 degrees there, which no move along the curve opens
         (postprocess on the bench's raw meshes: hexme_s16o_torus min SJ 0.041 -> 0.501, hexme_i15o_s8
         0.187 -> 0.486, hexme_n05o 0.282 -> 0.456, hexme_i03o 0.250 -> 0.367, hexme_i01o 0.136 -> 0.229;
         no model lower). Released in the only run, the same points lost on cylinders whose Hausdorff
-        guard has room (min SJ 0.30 -> 0.16): the greedy search then spends the moves elsewhere.
+        guard has room (min SJ 0.30 -> 0.16): the greedy search then spends the moves elsewhere. A second
+        search from the first one's result gained less (n05o and i03o: nothing, their minimum is then
+        above 0.2; i11o 0.215 instead of 0.298).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -272,7 +273,8 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     if optimize_sweeps:
         args = (P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, optimize_sweeps, optimize_target)
-        release = project and sj.min() < release_features_below  # then a second search, feature points released
+        poor = vertex_min_jacobian(sj, H, len(P)) < release_features_below
+        release = project and bool((poor & on_surface & (kind == 1)).any())  # then a second search
         P, sj, haus = _optimize(*args, 0.0, project)
         if release:
             P2, sj2, haus2 = _optimize(*args, release_features_below, project)
