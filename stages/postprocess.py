@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 15
+VERSION = 16
 
 
 @dataclass(frozen=True)

@@ -111,10 +111,10 @@ FAST_SIGMA_MIN = 0.3
 
 #: rounds of hex-mesh untangling after the first valid one: the rest only smooth, at 300 L-BFGS
 #: iterations per round (the kitten's padded 10 k-hex mesh: 30 such rounds, 165 s, for a mean scaled
-#: Jacobian of 0.864 instead of 0.860 after 4). Smoothing and the min-SJ optimiser come after: 1 instead of
-#: 3 left every final mesh of 13 bench models as it was and took the kitten's postprocess (10 k hexes) from
-#: 86 s to 73 s; 0 lowered cinolib_3holes' min SJ 0.506 -> 0.501
-HEX_VALID_ROUNDS = 1
+#: Jacobian of 0.864 instead of 0.860 after 4). 1 was tried: the kitten's postprocess at 10 k hexes 86 s ->
+#: 73 s, but final min SJs lower on the organic models (bench: kitten 0.115 -> 0.083, cinolib_bunny 0.104 ->
+#: 0.084, fertility's grid mesh 0.142 -> 0.079)
+HEX_VALID_ROUNDS = 3
 
 #: relative energy change per L-BFGS step at which hex-mesh untangling stops (the polycube keeps 1e-12):
 #: the kitten's postprocess took 41 s instead of 57 s; the minimum SJ, which hangs on one hex, moved
