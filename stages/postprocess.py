@@ -15,9 +15,9 @@
    raises the minimum SJ of their hexes (stages/mesh/hex_optimize.py; interior points in 3D, surface
    points in their tangent plane then onto the input, feature-curve points along the curve), keeping
    the Hausdorff distance within 5 % of what it was; a second search may free the feature points of the
-   worst hexes to leave their curve (``release_features_below``). Smoothing pulls towards the mean shape; this aims
-   at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50, cube_minus_sphere 0.28
-   -> 0.54, the kitten 0.017 -> 0.079).
+   worst hexes to leave their curve (``release_features_below``). Smoothing pulls towards the mean
+   shape; this aims at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50,
+   cube_minus_sphere 0.28 -> 0.54, the kitten 0.017 -> 0.079).
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
@@ -143,9 +143,10 @@ def postprocess(
     release_features_below : float
         When feature-curve points have hexes below this scaled Jacobian, the optimiser runs a second time
         from the same start with those points free to leave their curve (two moves along it, six in the
-        tangent plane then onto the input), and the run with the higher minimum is kept (0 disables). Where a polycube corner lands on a smooth feature curve, one quad has two edges on
-        the curve and a corner of about 180 degrees there, which no move along the curve opens
-        (postprocess on the bench's raw meshes: hexme_s16o_torus min SJ 0.041 -> 0.501, hexme_i15o_s8
+        tangent plane then onto the input), and the run with the higher minimum is kept (0 disables).
+        Where a polycube corner lands on a smooth feature curve, one quad has two edges on the curve and
+        a corner of about 180 degrees there, which no move along the curve opens (postprocess on the
+        bench's raw meshes: hexme_s16o_torus min SJ 0.041 -> 0.501, hexme_i15o_s8
         0.187 -> 0.486, hexme_n05o 0.282 -> 0.456, hexme_i03o 0.250 -> 0.367, hexme_i01o 0.136 -> 0.229;
         no model lower). Released in the only run, the same points lost on cylinders whose Hausdorff
         guard has room (min SJ 0.30 -> 0.16): the greedy search then spends the moves elsewhere. A second
