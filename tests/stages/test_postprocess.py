@@ -294,16 +294,3 @@ def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_
     assert kept.min_scaled_jacobian < 0.1 and freed.min_scaled_jacobian > 0.3
     assert freed.inverted == 0 and freed.hausdorff_rel <= 1.05 * kept.hausdorff_rel
 
-
-def test_a_released_curve_point_tries_its_curve_and_its_surface():
-    """CURVE_OR_SURFACE: the first CURVE_MOVES trial directions run along the curve tangent, the others
-    lie in the tangent plane; the search lands them on the curve and on the surface respectively."""
-    from stages.mesh import hex_optimize as opt
-
-    n = np.array([[0.0, 0.0, 1.0]])
-    t = np.array([[1.0, 0.0, 0.0]])
-    d = opt.pattern_directions(np.array([opt.CURVE_OR_SURFACE]), n, t)[0]
-    assert np.allclose(d[:opt.CURVE_MOVES], [[1, 0, 0], [-1, 0, 0]])
-    rest = d[opt.CURVE_MOVES:]
-    assert np.allclose(np.linalg.norm(rest, axis=1), 1.0) and np.allclose(rest[:, 2], 0.0)
-    assert len(np.unique(np.round(rest, 6), axis=0)) == 8 - opt.CURVE_MOVES

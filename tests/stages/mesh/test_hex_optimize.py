@@ -133,3 +133,16 @@ def test_a_mesh_of_good_hexes_is_left_alone(n):
     sj = scaled_jacobian(P, H)
     P1, sj1, sweeps = opt.raise_min_jacobian(P, H, sj, mobility, free_directions, stay)
     assert sweeps == 0 and np.array_equal(P1, P) and np.array_equal(sj1, sj)
+
+
+def test_a_released_curve_point_tries_its_curve_and_its_surface():
+    """CURVE_OR_SURFACE: the first CURVE_MOVES trial directions run along the curve tangent (the caller
+    lands them on the curve), the others are distinct unit directions of the tangent plane (landed on the
+    surface)."""
+    n = np.array([[0.0, 0.0, 1.0]])
+    t = np.array([[1.0, 0.0, 0.0]])
+    d = opt.pattern_directions(np.array([opt.CURVE_OR_SURFACE]), n, t)[0]
+    assert np.allclose(d[:opt.CURVE_MOVES], [[1, 0, 0], [-1, 0, 0]])
+    rest = d[opt.CURVE_MOVES:]
+    assert np.allclose(np.linalg.norm(rest, axis=1), 1.0) and np.allclose(rest[:, 2], 0.0)
+    assert len(np.unique(np.round(rest, 6), axis=0)) == 8 - opt.CURVE_MOVES
