@@ -274,8 +274,7 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     if optimize_sweeps:
         args = (P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, optimize_sweeps, optimize_target)
-        poor = vertex_min_jacobian(sj, H, len(P)) < release_features_below
-        release = project and bool((poor & on_surface & (kind == 1)).any())  # then a second search
+        release = project and _released(sj, H, on_surface, kind, release_features_below).any()
         P, sj, haus = _optimize(*args, 0.0, project)
         if release:
             P2, sj2, haus2 = _optimize(*args, release_features_below, project)
@@ -401,6 +400,14 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     return P, sj, haus
 
 
+def _released(sj, H, on_surface, kind, below):
+    """(nP,) bool: the feature-curve points with a hex below ``below`` (none when ``below`` <= 0), which
+    the second min-SJ search lets leave their curve."""
+    if below <= 0:
+        return np.zeros(len(on_surface), dtype=bool)
+    return on_surface & (kind == 1) & (vertex_min_jacobian(sj, H, len(on_surface)) < below)
+
+
 def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below, slide,
                      frozen):
     """One run of the pattern search: interior points free, boundary points sliding (``slide``) or fixed,
@@ -411,9 +418,7 @@ def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, swee
     if slide:
         mobility[on_surface & (kind == 0)] = opt.IN_SURFACE
         mobility[on_surface & (kind == 1)] = opt.ALONG_CURVE
-        if release_below > 0:  # a feature point of a poor hex may also leave its curve
-            poor = vertex_min_jacobian(sj, H, nP) < release_below
-            mobility[on_surface & (kind == 1) & poor] = opt.CURVE_OR_SURFACE
+        mobility[_released(sj, H, on_surface, kind, release_below)] = opt.CURVE_OR_SURFACE
     mobility[frozen] = opt.FIXED
     onto = np.full(nP, -1, dtype=np.int8)
     onto[mobility == opt.IN_SURFACE] = ON_FACE
