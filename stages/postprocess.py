@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 16
+VERSION = 17
 
 
 @dataclass(frozen=True)
@@ -364,14 +364,18 @@ def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, s
 
 
 def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, release_below,
-              project, *, haus_slack: float = 0.05, attempts: int = 4):
+              project, *, haus_slack: float = 0.05, haus_floor: float = 0.001, attempts: int = 4):
     """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
 
     A boundary slide near an input corner that no hex corner reached moves the hex surface further from
     it (hexme_i03o_m3: min SJ 0.11 -> 0.21 but Hausdorff 2.3 % -> 3.1 %). So when the slides cost more
-    than ``haus_slack`` (relative) of Hausdorff distance, the boundary points around the input vertices
-    that ended too far stay fixed and the search is run again from the start (``attempts`` times, then
-    only interior points move). Returns (P, sj, hausdorff_rel).
+    than ``haus_slack`` (relative) of Hausdorff distance and more than ``haus_floor`` of the bbox
+    diagonal, the boundary points around the input vertices that ended too far stay fixed and the search
+    is run again from the start (``attempts`` times, then only interior points move). The floor is for
+    meshes that already fit closely, where 5 % is a few hundredths of a cell (hexme_s07o_notch, 0.09 %:
+    min SJ 0.087 -> 0.154 at 0.14 %; fertility's grid mesh 0.142 -> 0.179; hexme_s11o 0.255 -> 0.262 at
+    0.39 % instead of 0.33 %; postprocess rerun on the bench's raw meshes, the other 13 models with a
+    Hausdorff distance below 2 % as they were). Returns (P, sj, hausdorff_rel).
     """
     from scipy.spatial import cKDTree
 
@@ -379,7 +383,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     if project and len(Q):
         T = quads_to_triangles(Q)
         used = np.unique(F)
-        limit = haus * (1.0 + haus_slack)
+        limit = max(haus * (1.0 + haus_slack), haus + haus_floor)
         edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
         boundary = np.unique(Q)
         tree = cKDTree(P[boundary])
