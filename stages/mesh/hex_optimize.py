@@ -3,8 +3,8 @@
 Untangling minimises a smooth distortion energy and smoothing moves points towards their neighbours;
 neither aims at the worst hex, which is what the minimum scaled Jacobian measures. Here every movable
 point of a hex below a target quality tries a few moves of its own step length (8 directions: the cube
-diagonals inside, 8 directions of the tangent plane on the surface, the two ways along a feature curve)
-and keeps the one that most raises the minimum SJ of its hexes, ties broken by their mean; a point that
+diagonals inside, 8 directions of the tangent plane on the surface, the two ways along a feature curve,
+or those two and 6 of the tangent plane for a feature point allowed to leave its curve) and keeps the one that most raises the minimum SJ of its hexes, ties broken by their mean; a point that
 finds nothing better halves its step. Surface points are projected back onto the input after each move
 (the caller's ``project``), so the boundary stays on the surface and on its feature curves.
 
