@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 17
+VERSION = 18
 
 
 @dataclass(frozen=True)
@@ -141,9 +141,10 @@ def postprocess(
     optimize_sweeps : int
         Passes of the optimiser at most.
     release_features_below : float
-        When feature-curve points have hexes below this scaled Jacobian, the optimiser runs a second time
-        from the same start with those points free to leave their curve (two moves along it, six in the
-        tangent plane then onto the input), and the run with the higher minimum is kept (0 disables).
+        When feature points have hexes below this scaled Jacobian, the optimiser runs a second time from
+        the same start with those points free to leave their curve (two moves along it, six in the
+        tangent plane then onto the input) or their corner (eight in the tangent plane), and the run with
+        the higher minimum is kept (0 disables).
         Where a polycube corner lands on a smooth feature curve, one quad has two edges on the curve and
         a corner of about 180 degrees there, which no move along the curve opens (postprocess on the
         bench's raw meshes: hexme_s16o_torus min SJ 0.041 -> 0.501, hexme_i15o_s8
@@ -151,7 +152,8 @@ def postprocess(
         no model lower). Released in the only run, the same points lost on cylinders whose Hausdorff
         guard has room (min SJ 0.30 -> 0.16): the greedy search then spends the moves elsewhere. A second
         search from the first one's result gained less (n05o and i03o: nothing, their minimum is then
-        above 0.2; i11o 0.215 instead of 0.298).
+        above 0.2; i11o 0.215 instead of 0.298). Freeing the poor hexes' corners too: hexme_i25o 0.269 ->
+        0.308, i01o 0.229 -> 0.301 (Hausdorff 1.89 -> 1.96 % and 1.37 -> 1.36 %).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -274,7 +276,7 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     if optimize_sweeps:
         args = (P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, optimize_sweeps, optimize_target)
-        release = project and _released(sj, H, on_surface, kind, release_features_below).any()
+        release = project and _released(sj, H, on_surface, kind > 0, release_features_below).any()
         P, sj, haus = _optimize(*args, 0.0, project)
         if release:
             P2, sj2, haus2 = _optimize(*args, release_features_below, project)
@@ -404,12 +406,12 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     return P, sj, haus
 
 
-def _released(sj, H, on_surface, kind, below):
-    """(nP,) bool: the feature-curve points with a hex below ``below`` (none when ``below`` <= 0), which
-    the second min-SJ search lets leave their curve."""
+def _released(sj, H, on_surface, feature, below):
+    """(nP,) bool: the ``feature`` points (curve points and corners) with a hex below ``below`` (none when
+    ``below`` <= 0), which the second min-SJ search lets leave their curve or corner."""
     if below <= 0:
         return np.zeros(len(on_surface), dtype=bool)
-    return on_surface & (kind == 1) & (vertex_min_jacobian(sj, H, len(on_surface)) < below)
+    return on_surface & feature & (vertex_min_jacobian(sj, H, len(on_surface)) < below)
 
 
 def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below, slide,
@@ -422,7 +424,9 @@ def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, swee
     if slide:
         mobility[on_surface & (kind == 0)] = opt.IN_SURFACE
         mobility[on_surface & (kind == 1)] = opt.ALONG_CURVE
-        mobility[_released(sj, H, on_surface, kind, release_below)] = opt.CURVE_OR_SURFACE
+        freed = _released(sj, H, on_surface, kind > 0, release_below)
+        mobility[freed & (kind == 1)] = opt.CURVE_OR_SURFACE
+        mobility[freed & (kind == 2)] = opt.IN_SURFACE  # a corner has no curve to keep to
     mobility[frozen] = opt.FIXED
     onto = np.full(nP, -1, dtype=np.int8)
     onto[mobility == opt.IN_SURFACE] = ON_FACE
