@@ -36,8 +36,8 @@ from .fold_release import release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
-from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, scaled_jacobian, surface_distances,
-                               vertex_min_jacobian)
+from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, scaled_jacobian,
+                               surface_distances, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
@@ -393,7 +393,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
                                           target, release_below, True, frozen)
             d_hex, d, diag = surface_distances(P2, T, X, F)  # d: of the input vertices X[used]
-            haus2 = max(float(d_hex.max()), float(d.max())) / diag  # = hausdorff_rel(P2, T, X, F)
+            haus2 = relative_hausdorff(d_hex, d, diag)  # = hausdorff_rel(P2, T, X, F)
             if haus2 <= limit:
                 return P2, sj2, haus2
             far = d > limit * diag

@@ -91,7 +91,11 @@ def hausdorff_rel(PA, FA, VB, FB):
     max(min(va, B), min(vb, A)) over the vertices referenced by FA and FB (as ``igl.hausdorff``, which
     would also sample unreferenced vertices): see :func:`surface_distances`.
     """
-    dA, dB, diag = surface_distances(PA, FA, VB, FB)
+    return relative_hausdorff(*surface_distances(PA, FA, VB, FB))
+
+
+def relative_hausdorff(dA, dB, diag):
+    """The symmetric Hausdorff distance / ``diag`` from the one-sided distances of :func:`surface_distances`."""
     return max(float(dA.max(initial=0.0)), float(dB.max(initial=0.0))) / diag
 
 
