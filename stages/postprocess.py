@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 18
+VERSION = 20
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,7 @@ def postprocess(
     optimize_target: float = 0.5,
     release_features_below: float = 0.2,
     optimize_sweeps: int = 30,
+    polish_target: float = 0.9,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
     project: bool = True,
@@ -154,6 +155,15 @@ def postprocess(
         search from the first one's result gained less (n05o and i03o: nothing, their minimum is then
         above 0.2; i11o 0.215 instead of 0.298). Freeing the poor hexes' corners too: hexme_i25o 0.269 ->
         0.308, i01o 0.229 -> 0.301 (Hausdorff 1.89 -> 1.96 % and 1.37 -> 1.36 %).
+    polish_target : float
+        After the padding choice, the kept mesh's hexes below this scaled Jacobian have their points
+        optimised by one more search that scores a point by the mean of its hexes as much as by their
+        minimum (:data:`POLISH_MEAN_WEIGHT`), at most :data:`POLISH_SWEEPS` sweeps, with the Hausdorff
+        guard; it never lowers the minimum (a move may not lower the worst hex around its point). 0, or
+        at most ``optimize_target``, disables it. Only the kept mesh is polished: a search costs about
+        as much as finishing a candidate. Postprocess on the bench's raw meshes, mean SJ: hexme_i03o
+        0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797, cinolib_torus
+        0.832 -> 0.864 (and its minimum 0.511 -> 0.719).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -214,6 +224,8 @@ def postprocess(
     for other in candidates[1:]:
         if _better(other["quality"], best["quality"]):
             best = other
+    if optimize and polish_target > optimize_target and len(best["H"]):
+        best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), project, projector)
     q = best["quality"]
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -246,6 +258,18 @@ def postprocess(
 MIN_SJ_TIE = 0.02
 
 
+#: sweeps of the polish at most: its gain comes in the first ones (postprocess on the bench's raw meshes:
+#: 10 sweeps within 0.001 of the mean SJ of 30; the kitten at 10 k hexes: 9 s instead of 13 s)
+POLISH_SWEEPS = 10
+
+#: weight of the mean SJ of a point's hexes in the polish's score, next to their minimum (the first search's
+#: weight is 0.05, where the minimum decides). With 0.05 the polish traded mean for minimum: a warped box
+#: mesh at min SJ 0.873 went to 0.881 but its mean from 0.957 to 0.944; with 1.0 it stays, and the bench's
+#: raw meshes gain more mean (hexme_i01o 0.732 -> 0.784 instead of 0.775) and less minimum (0.301 instead
+#: of 0.330)
+POLISH_MEAN_WEIGHT = 1.0
+
+
 def _better(a: HexQuality, b: HexQuality) -> bool:
     """Whether mesh quality ``a`` beats ``b``: no inverted hex first, then the higher min scaled
     Jacobian unless the two are within :data:`MIN_SJ_TIE`, then the higher mean."""
@@ -273,7 +297,7 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     if smoothing:
         P, sj, done = _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj,
                               smoothing_iterations, smoothing_step, project)
-    haus = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
+    haus = haus_smoothed = hausdorff_rel(P, quads_to_triangles(Q), X, F) if len(Q) else 0.0
     if optimize_sweeps:
         args = (P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, optimize_sweeps, optimize_target)
         release = project and _released(sj, H, on_surface, kind > 0, release_features_below).any()
@@ -282,15 +306,32 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
             P2, sj2, haus2 = _optimize(*args, release_features_below, project)
             if sj2.min() > sj.min():
                 P, sj, haus = P2, sj2, haus2
-    quality = HexQuality(
-        count=len(H),
+    return dict(P=P, H=H, sj=sj, quality=_quality(sj, haus), n_pad=n_pad, done=done, untangled=untangled,
+                kind=kind, Q=Q, curve_graph=curve_graph, on_surface=on_surface, haus_smoothed=haus_smoothed)
+
+
+def _polish(candidate, X, F, target, sweeps, project, projector):
+    """The finished ``candidate`` with its hexes below ``target`` optimised by one more min-SJ search.
+
+    Its Hausdorff allowance is measured from the smoothed mesh, before the first search, so both searches
+    together keep within one allowance.
+    """
+    c = candidate
+    P, sj, haus = _optimize(c["P"], c["H"], c["Q"], X, F, projector, c["kind"], c["curve_graph"], c["on_surface"],
+                            c["sj"], c["quality"].hausdorff_rel, sweeps, target, 0.0, project,
+                            mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
+    return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+
+
+def _quality(sj, haus):
+    return HexQuality(
+        count=len(sj),
         min_scaled_jacobian=float(sj.min()) if len(sj) else 0.0,
         mean_scaled_jacobian=float(sj.mean()) if len(sj) else 0.0,
         inverted=int(np.sum(sj <= 0)),
         below_0_2=int(np.sum(sj < 0.2)),
         hausdorff_rel=float(haus),
     )
-    return dict(P=P, H=H, sj=sj, quality=quality, n_pad=n_pad, done=done, untangled=untangled, kind=kind)
 
 
 def _input_feature_edges(X, F, cos_feat):
@@ -366,7 +407,7 @@ def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, s
 
 
 def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, release_below,
-              project, *, haus_slack: float = 0.05, haus_floor: float = 0.001, attempts: int = 4):
+              project, *, mean_weight=opt.MEAN_WEIGHT, haus_ref=None, haus_slack: float = 0.05, haus_floor: float = 0.001, attempts: int = 4):
     """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
 
     A boundary slide near an input corner that no hex corner reached moves the hex surface further from
@@ -377,7 +418,8 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     meshes that already fit closely, where 5 % is a few hundredths of a cell (hexme_s07o_notch, 0.09 %:
     min SJ 0.087 -> 0.154 at 0.14 %; fertility's grid mesh 0.142 -> 0.179; hexme_s11o 0.255 -> 0.262 at
     0.39 % instead of 0.33 %; postprocess rerun on the bench's raw meshes, the other 13 models with a
-    Hausdorff distance below 2 % as they were). Returns (P, sj, hausdorff_rel).
+    Hausdorff distance below 2 % as they were). ``haus`` is P's distance; the allowance is measured from
+    ``haus_ref`` (default ``haus``). Returns (P, sj, hausdorff_rel).
     """
     from scipy.spatial import cKDTree
 
@@ -385,13 +427,14 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     if project and len(Q):
         T = quads_to_triangles(Q)
         used = np.unique(F)
-        limit = max(haus * (1.0 + haus_slack), haus + haus_floor)
+        ref = haus if haus_ref is None else haus_ref
+        limit = max(ref * (1.0 + haus_slack), ref + haus_floor)
         edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
         boundary = np.unique(Q)
         tree = cKDTree(P[boundary])
         for _ in range(attempts):
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
-                                          target, release_below, True, frozen)
+                                          target, release_below, True, frozen, mean_weight)
             d_hex, d, diag = surface_distances(P2, T, X, F)  # d: of the input vertices X[used]
             haus2 = relative_hausdorff(d_hex, d, diag)  # = hausdorff_rel(P2, T, X, F)
             if haus2 <= limit:
@@ -402,7 +445,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
             for near in tree.query_ball_point(X[used][far], d[far] + edge):
                 frozen[boundary[near]] = True
     P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below,
-                                False, frozen)
+                                False, frozen, mean_weight)
     return P, sj, haus
 
 
@@ -415,7 +458,7 @@ def _released(sj, H, on_surface, feature, below):
 
 
 def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below, slide,
-                     frozen):
+                     frozen, mean_weight):
     """One run of the pattern search: interior points free, boundary points sliding (``slide``) or fixed,
     ``frozen`` points fixed; returns (P, sj, sweeps done)."""
     nP = len(P)
@@ -446,4 +489,5 @@ def _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, swee
         where[released[ids]] = ON_FEATURE if k < opt.CURVE_MOVES else ON_FACE
         return projector.project(Z, where)
 
-    return opt.raise_min_jacobian(P, H, sj, mobility, directions, land, target=target, sweeps=sweeps)
+    return opt.raise_min_jacobian(P, H, sj, mobility, directions, land, target=target, sweeps=sweeps,
+                                  mean_weight=mean_weight)

@@ -29,6 +29,9 @@ FIXED, ALONG_CURVE, IN_SURFACE, FREE, CURVE_OR_SURFACE = 0, 1, 2, 3, 4
 #: the trial directions of a CURVE_OR_SURFACE point that stay on its curve
 CURVE_MOVES = 2
 
+#: weight of the mean SJ of a point's hexes in its score next to their minimum (which dominates)
+MEAN_WEIGHT = 0.05
+
 _DIAGONALS = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)]) / np.sqrt(3.0)
 _ANGLES = np.arange(8) * (np.pi / 4.0)
 
@@ -80,7 +83,7 @@ def independent_sets(incidence, ids, *, seed: int = 0):
 
 
 def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float = 0.5, sweeps: int = 30,
-                       step: float = 0.25, min_step: float = 1.0 / 64.0, mean_weight: float = 0.05):
+                       step: float = 0.25, min_step: float = 1.0 / 64.0, mean_weight: float = MEAN_WEIGHT):
     """Move the points of hexes with scaled Jacobian below ``target`` to raise the local minimum SJ.
 
     Parameters

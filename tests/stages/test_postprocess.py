@@ -240,6 +240,22 @@ def test_the_min_sj_optimiser_raises_the_minimum_and_keeps_the_surface(curved):
     assert d.max() < 1e-9  # boundary points slid on the input surface
 
 
+def test_the_polish_raises_the_mean_and_never_lowers_the_minimum(curved):
+    m, X, F = curved
+    for padding in ("on", "off"):
+        kw = dict(padding=padding)
+        smoothed = postprocess(m.P, m.H, X, F, optimize=False, **kw).metrics.hex
+        first = postprocess(m.P, m.H, X, F, polish_target=0.0, **kw).metrics.hex
+        polished = postprocess(m.P, m.H, X, F, **kw)
+        q = polished.metrics.hex
+        assert q.min_scaled_jacobian >= first.min_scaled_jacobian - 1e-12
+        assert q.mean_scaled_jacobian >= first.mean_scaled_jacobian - 1e-12
+        assert q.hausdorff_rel <= max(1.05 * smoothed.hausdorff_rel, smoothed.hausdorff_rel + 0.001) + 1e-12
+        assert np.allclose(scaled_jacobian(polished.P, polished.H), polished.sj)
+        if padding == "on":  # measured: mean 0.916 -> 0.922, min 0.697 -> 0.706 (the pillow's edge hexes)
+            assert q.mean_scaled_jacobian > first.mean_scaled_jacobian + 0.003
+
+
 def closest_on(X, F, points):
     import igl
 
