@@ -407,7 +407,8 @@ def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, s
 
 
 def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, release_below,
-              project, *, mean_weight=opt.MEAN_WEIGHT, haus_ref=None, haus_slack: float = 0.05, haus_floor: float = 0.001, attempts: int = 4):
+              project, *, mean_weight: float = opt.MEAN_WEIGHT, haus_ref=None, haus_slack: float = 0.05,
+              haus_floor: float = 0.001, attempts: int = 4):
     """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
 
     A boundary slide near an input corner that no hex corner reached moves the hex surface further from
