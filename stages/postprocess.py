@@ -42,7 +42,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 20
+VERSION = 21
 
 
 @dataclass(frozen=True)
@@ -159,11 +159,15 @@ def postprocess(
         After the padding choice, the kept mesh's hexes below this scaled Jacobian have their points
         optimised by one more search that scores a point by the mean of its hexes as much as by their
         minimum (:data:`POLISH_MEAN_WEIGHT`), at most :data:`POLISH_SWEEPS` sweeps, with the Hausdorff
-        guard; it never lowers the minimum (a move may not lower the worst hex around its point). 0, or
-        at most ``optimize_target``, disables it. Only the kept mesh is polished: a search costs about
-        as much as finishing a candidate. Postprocess on the bench's raw meshes, mean SJ: hexme_i03o
-        0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797, cinolib_torus
-        0.832 -> 0.864 (and its minimum 0.511 -> 0.719).
+        guard; it never lowers the minimum (a move may not lower the worst hex around its point). The
+        feature points of hexes still below ``optimize_target`` may leave their curve or corner, as in the
+        released search. 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
+        a search costs about as much as finishing a candidate. Postprocess on the bench's raw meshes, mean
+        SJ: hexme_i03o 0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797,
+        cinolib_torus 0.832 -> 0.864 (and its minimum 0.511 -> 0.719). Releasing the feature points of
+        hexes below 0.5 raised the minimum further: i01o 0.301 -> 0.352, i25o 0.308 -> 0.400, i11o 0.298
+        -> 0.332, i03o 0.382 -> 0.398 (Hausdorff 2.29 -> 1.80 %); below 0.2 only, it changed one of
+        these five; below 0.9, the means by another 0.01 and the minima about as much.
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -225,7 +229,8 @@ def postprocess(
         if _better(other["quality"], best["quality"]):
             best = other
     if optimize and polish_target > optimize_target and len(best["H"]):
-        best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), project, projector)
+        best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
+                       projector)
     q = best["quality"]
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -310,15 +315,16 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
                 kind=kind, Q=Q, curve_graph=curve_graph, on_surface=on_surface, haus_smoothed=haus_smoothed)
 
 
-def _polish(candidate, X, F, target, sweeps, project, projector):
-    """The finished ``candidate`` with its hexes below ``target`` optimised by one more min-SJ search.
+def _polish(candidate, X, F, target, sweeps, release_below, project, projector):
+    """The finished ``candidate`` with its hexes below ``target`` optimised by one more min-SJ search, in
+    which the feature points of hexes still below ``release_below`` may leave their curve or corner.
 
     Its Hausdorff allowance is measured from the smoothed mesh, before the first search, so both searches
     together keep within one allowance.
     """
     c = candidate
     P, sj, haus = _optimize(c["P"], c["H"], c["Q"], X, F, projector, c["kind"], c["curve_graph"], c["on_surface"],
-                            c["sj"], c["quality"].hausdorff_rel, sweeps, target, 0.0, project,
+                            c["sj"], c["quality"].hausdorff_rel, sweeps, target, release_below, project,
                             mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
     return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
 

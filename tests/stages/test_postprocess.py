@@ -305,8 +305,10 @@ def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_
                      "--set", "tetrahedralize.backend=tetgen", "--set", "voxelize.target_count=1500"]) == 0
     raw = np.load(out / "07_mapback" / "result.npz")
     surface = io.load_input(path)
-    kept = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.0).metrics.hex
-    freed = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.2).metrics.hex
+    # the second search alone: the polish releases the feature points of hexes below 0.5 too (kept: 0.511)
+    kw = dict(polish_target=0.0)
+    kept = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.0, **kw).metrics.hex
+    freed = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.2, **kw).metrics.hex
     assert kept.min_scaled_jacobian < 0.1 and freed.min_scaled_jacobian > 0.3
     assert freed.inverted == 0 and freed.hausdorff_rel <= 1.05 * kept.hausdorff_rel
 
