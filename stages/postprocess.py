@@ -167,7 +167,8 @@ def postprocess(
         cinolib_torus 0.832 -> 0.864 (and its minimum 0.511 -> 0.719). Releasing the feature points of
         hexes below 0.5 raised the minimum further: i01o 0.301 -> 0.352, i25o 0.308 -> 0.400, i11o 0.298
         -> 0.332, i03o 0.382 -> 0.398 (Hausdorff 2.29 -> 1.80 %); below 0.2 only, it changed one of
-        these five; below 0.9, the means by another 0.01 and the minima about as much.
+        these five; below 0.9 (every polished hex), the means rose by up to another 0.015 but the minima
+        fell on fertility's grid mesh (0.271 -> 0.187) and hexme_n05o (0.503 -> 0.456).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
