@@ -229,7 +229,7 @@ def postprocess(
     for other in candidates[1:]:
         if _better(other["quality"], best["quality"]):
             best = other
-    if optimize and polish_target > optimize_target and len(best["H"]):
+    if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
     q = best["quality"]
