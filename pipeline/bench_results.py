@@ -27,13 +27,14 @@ COLUMNS = (
     ("inverted_hexes", ("hex.inverted",)),
     ("hexes_sj_below_0_2", ("hex.below_0_2",)),
     ("hausdorff_rel", ("hex.hausdorff_rel",)),
+    ("distance_p99_rel", ("hex.distance_p99_rel",)),
     ("fallback", ("fallback.stage",)),   # the polycube-route stage whose failure the grid mesher covered
 )
 
 #: the Gregson-style table of RESULTS.md: header -> result column
 GREGSON = (("#tets", "tets"), ("#charts", "charts"), ("#corners", "corners"), ("#steps", "steps_inserted"),
            ("#hex", "hexes"), ("min SJ", "min_sj"), ("avg SJ", "mean_sj"), ("#SJ<0.2", "hexes_sj_below_0_2"),
-           ("Hausdorff", "hausdorff_rel"), ("t_total", "t_total"))
+           ("Hausdorff", "hausdorff_rel"), ("dist p99", "distance_p99_rel"), ("t_total", "t_total"))
 
 #: the label-repair table of RESULTS.md (repair-on runs): header -> result column
 REPAIR = (("#tri", "triangles"), ("infeasible before", "infeasible_axes_before"),

@@ -32,6 +32,7 @@ HEADLINE = (
     ("hex.inverted", "inverted (SJ \u2264 0)", "bad_if_positive"),
     ("hex.below_0_2", "SJ < 0.2", "warn_if_positive"),
     ("hex.hausdorff_rel", "Hausdorff / bbox diag.", "plain"),
+    ("hex.distance_p99_rel", "99 % of the input within / bbox diag.", "plain"),
 )
 
 #: picture order inside one stage folder: file-name words that come first (0) or last (2); others 1

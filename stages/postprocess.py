@@ -26,7 +26,7 @@ distances), divided by the bbox diagonal of the input surface.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -36,13 +36,13 @@ from .fold_release import release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
-from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, scaled_jacobian,
-                               surface_distances, vertex_min_jacobian)
+from .mesh.hex_quality import (distance_quantile_rel, hausdorff_rel, quads_to_triangles, relative_hausdorff,
+                               scaled_jacobian, surface_distances, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 21
+VERSION = 22
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,10 @@ class HexQuality:
     inverted: int               # hexes with SJ <= 0
     below_0_2: int              # hexes with SJ < 0.2
     hausdorff_rel: float
+    #: all but 1 % of the input's area lies within this of the hex surface (/ bbox diagonal; measured on
+    #: the kept mesh only, 0 on the other candidates): the Hausdorff distance is one worst point, this
+    #: says how the surface fits
+    distance_p99_rel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -233,6 +237,8 @@ def postprocess(
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
     q = best["quality"]
+    if len(best["Q"]):
+        q = replace(q, distance_p99_rel=distance_quantile_rel(best["P"], quads_to_triangles(best["Q"]), X, F))
     if q.inverted and not allow_inverted:
         raise StageFailedError(
             f"postprocess: {q.inverted} of {q.count} hexes remain inverted (scaled Jacobian <= 0, min "
@@ -241,7 +247,7 @@ def postprocess(
             "grid fallback); set postprocess.allow_inverted = true to write it anyway for inspection."
         )
     metrics = PostprocessMetrics(
-        hex=best["quality"],
+        hex=q,
         padding_hexes=int(best["n_pad"]),
         padding_applied=best["n_pad"] > 0,
         smoothing_iterations_done=int(best["done"]),

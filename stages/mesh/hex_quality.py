@@ -99,6 +99,23 @@ def relative_hausdorff(dA, dB, diag):
     return max(float(dA.max(initial=0.0)), float(dB.max(initial=0.0))) / diag
 
 
+def distance_quantile_rel(PA, FA, VB, FB, q: float = 0.99):
+    """Area-weighted ``q`` quantile of the distances from surface B to surface A, / bbox diagonal of B.
+
+    The distances are those of B's vertices (:func:`surface_distances`), each weighted by a third of the
+    area of its triangles, so the figure says how much of B lies within it of A (0.99: all but 1 % of the
+    area), where the Hausdorff distance is the one worst vertex.
+    """
+    _, dB, diag = surface_distances(PA, FA, VB, FB)
+    VB, FB = np.asarray(VB, dtype=np.float64), np.asarray(FB, dtype=np.int64)
+    area = 0.5 * np.linalg.norm(np.cross(VB[FB[:, 1]] - VB[FB[:, 0]], VB[FB[:, 2]] - VB[FB[:, 0]]), axis=1)
+    weight = np.bincount(FB.ravel(), np.repeat(area / 3.0, 3), minlength=len(VB))[np.unique(FB)]
+    order = np.argsort(dB)
+    cumulative = np.cumsum(weight[order])
+    k = min(int(np.searchsorted(cumulative, q * cumulative[-1])), len(order) - 1)
+    return float(dB[order][k]) / diag
+
+
 def surface_distances(PA, FA, VB, FB):
     """Distances from the vertices of each triangle surface to the other one (libigl AABB trees).
 

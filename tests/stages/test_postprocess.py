@@ -62,6 +62,7 @@ def test_curved_fake_polycube(curved):
         assert q.inverted == 0
         assert q.min_scaled_jacobian >= 0.6  # measured 0.87 (no padding), 0.70 (padding); raw 0.74
         assert q.hausdorff_rel < 0.01  # measured 3.5e-3: the hex quads chord the curved surface
+        assert 0.0 < q.distance_p99_rel <= q.hausdorff_rel
         if padding == "off":
             assert q.min_scaled_jacobian >= m.metrics.min_sj - 1e-12  # never worse than the input
         assert np.allclose(scaled_jacobian(p.P, p.H), p.sj)

@@ -83,6 +83,19 @@ def test_surface_distances_are_one_sided_per_referenced_vertex():
     assert hq.hausdorff_rel(W, F, V, F) == pytest.approx(0.5 / np.sqrt(3.0))
 
 
+def test_distance_quantile_weighs_the_vertices_by_area():
+    """The pushed-face boxes again: of the small box, only the centre vertex of that face (a few % of the
+    area: its triangles' third) is off the big box, so 90 % of the area is on it and 99.9 % within 0.5."""
+    from stages.mesh.shapes import box
+
+    V, F = box((1.0, 1.0, 1.0), edge=0.5)
+    W = V.copy()
+    W[np.isclose(V[:, 0], 1.0), 0] = 1.5
+    assert hq.distance_quantile_rel(W, F, V, F, q=0.9) == pytest.approx(0.0, abs=1e-12)
+    assert hq.distance_quantile_rel(W, F, V, F, q=0.999) == pytest.approx(0.5 / np.sqrt(3.0))
+    assert hq.distance_quantile_rel(V, F, V, F) == pytest.approx(0.0, abs=1e-12)
+
+
 def test_hex_edges_lists_each_shared_edge_once():
     two = np.array([[0, 1, 2, 3, 4, 5, 6, 7], [4, 5, 6, 7, 8, 9, 10, 11]])  # stacked: they share a face
     E = hq.hex_edges(two)
