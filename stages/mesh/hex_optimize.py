@@ -4,15 +4,16 @@ Untangling minimises a smooth distortion energy and smoothing moves points towar
 neither aims at the worst hex, which is what the minimum scaled Jacobian measures. Here every movable
 point of a hex below a target quality tries a few moves of its own step length (8 directions: the cube
 diagonals inside, 8 directions of the tangent plane on the surface, the two ways along a feature curve,
-or those two and 6 of the tangent plane for a feature point allowed to leave its curve) and keeps the one that most raises the minimum SJ of its hexes, ties broken by their mean; a point that
-finds nothing better halves its step. Surface points are projected back onto the input after each move
+or those two and 6 of the tangent plane for a feature point allowed to leave its curve) and keeps the
+one that most raises the minimum SJ of its hexes, ties broken by their mean; a point that finds nothing
+better halves its step. Surface points are projected back onto the input after each move
 (the caller's ``project``), so the boundary stays on the surface and on its feature curves.
 
 Points that share no hex move together (one independent set at a time): every hex then depends on one
 moving point, each point's score is exact, and no hex drops below the minimum of its point's old score,
 so the global minimum never decreases (nor does the number of inverted hexes: a move may not invert a hex
-of its point, even one that stays above the point's old minimum). Cost per sweep: 8 evaluations of the hexes around the candidate
-points per independent set (about 8-30 sets), all vectorised.
+of its point, even one that stays above the point's old minimum). Cost per sweep: 8 evaluations of the
+hexes around the candidate points per independent set (about 8-30 sets), all vectorised.
 """
 from __future__ import annotations
 
@@ -46,18 +47,21 @@ def pattern_directions(mobility, normals, tangents):
     out[mobility == FREE] = _DIAGONALS
     surf = mobility == IN_SURFACE
     if surf.any():
-        t1, t2 = tangent_frames(normals[surf])
-        out[surf] = (np.cos(_ANGLES)[None, :, None] * t1[:, None] + np.sin(_ANGLES)[None, :, None] * t2[:, None])
+        out[surf] = _in_plane(normals[surf], _ANGLES)
     both = mobility == CURVE_OR_SURFACE
     if both.any():
-        t1, t2 = tangent_frames(normals[both])
-        angles = np.arange(8 - CURVE_MOVES) * (2.0 * np.pi / (8 - CURVE_MOVES))
-        out[both, CURVE_MOVES:] = (np.cos(angles)[None, :, None] * t1[:, None]
-                                   + np.sin(angles)[None, :, None] * t2[:, None])
+        off_curve = 8 - CURVE_MOVES
+        out[both, CURVE_MOVES:] = _in_plane(normals[both], np.arange(off_curve) * (2.0 * np.pi / off_curve))
     curve = (mobility == ALONG_CURVE) | both
     out[curve, 0] = tangents[curve]
     out[curve, 1] = -tangents[curve]
     return out
+
+
+def _in_plane(normals, angles):
+    """(n, len(angles), 3) unit directions at ``angles`` in the planes orthogonal to ``normals``."""
+    t1, t2 = tangent_frames(normals)
+    return np.cos(angles)[None, :, None] * t1[:, None] + np.sin(angles)[None, :, None] * t2[:, None]
 
 
 def independent_sets(incidence, ids, *, seed: int = 0):
