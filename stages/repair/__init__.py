@@ -32,7 +32,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 9
+VERSION = 10
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -52,6 +52,7 @@ class RepairMetrics:
     coplanar_cuts: int                 # fans relabelled where +d and -d charts shared a plane class (vertex touches)
     cleanup_changed: int               # faces relabelled by the local cleanup
     stopped_by_guard: bool             # a labelling signature repeated
+    strict_cuts: bool                  # the labels come from the second, strict-cuts pass of the loop
     quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result (after repair)
     quick_polycube_flipped_before: int  # the same for the input labelling
     quick_polycube_flipped_axes: list  # faces of the result's fast polycube folded by its X, Y, Z coordinate
@@ -157,7 +158,7 @@ def repair(
     opt = _loop.Options(max_rounds=max_rounds, W=W, eta=eta, beta=beta, tau_rel=tau_rel, tie_break=tie_break,
                         max_rings=max_rings, max_chart_fraction=max_chart_fraction, cleanup=cleanup)
     if enabled:
-        out = _loop.run(surf, Ys, L, opt)
+        out = _loop.repair_labels(surf, Ys, L, opt)
     else:
         out = _loop.Outcome(L=L.copy())
         out.infeasible_before = _loop.infeasible_axes(Ys, surf.F, L, opt, out)
@@ -225,6 +226,7 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
         coplanar_cuts=int(out.coplanar_cuts),
         cleanup_changed=int(out.cleanup_changed),
         stopped_by_guard=bool(out.stopped_by_guard),
+        strict_cuts=bool(out.strict_cuts),
         quick_polycube_flipped=int(flipped[0]),
         quick_polycube_flipped_before=int(flipped[1]),
         quick_polycube_flipped_axes=[int(n) for n in flipped[2]],

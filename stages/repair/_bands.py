@@ -71,6 +71,39 @@ def seed_components(surf, L, lp, *, rel: float = 1e-6):
     return comp, int(seed.any() and ids.max() + 1), ranges, facet2chart
 
 
+def dangling_seeds(surf, L, lp):
+    """(nF,) bool faces of the jumps of ``lp`` that do not cut their chart.
+
+    A step cuts its horizontal chart: the band runs from one stretch of the chart's border to another
+    (the ring's top, from its inner to its outer loop). A jump whose faces touch the border along one
+    stretch only, or not at all, is a local height defect (a face at a chart corner, lifted to the
+    next turn of a screw thread) that the LP finds cheaper than a cut; no wall band realises it (it
+    becomes a one-face step and an invalid corner). Stretches are counted as touched border vertices
+    minus the border edges of the seed faces (a forest of paths); a component touching a whole border
+    loop counts as a cut.
+    """
+    comp, n_comp, _, _ = seed_components(surf, L, lp)
+    dangling = np.zeros(surf.nF, dtype=bool)
+    if n_comp == 0:
+        return dangling
+    E2F = surf.E2F
+    facet2chart = charts(surf.F, L, surf.TT)[1]
+    border = (E2F[:, 1] >= 0) & (facet2chart[E2F[:, 0]] != facet2chart[np.maximum(E2F[:, 1], 0)])
+    on_border = np.zeros(surf.nV, dtype=bool)
+    on_border[surf.E[border].ravel()] = True
+    seeds = np.flatnonzero(comp >= 0)
+    # (vertex, component) and (edge, component) keys of the seed faces
+    vk = np.unique(surf.F[seeds].astype(np.int64) * n_comp + comp[seeds, None])
+    vk = vk[on_border[vk // n_comp]]
+    nodes = np.bincount(vk % n_comp, minlength=n_comp)
+    ek = np.unique(surf.F2E[seeds].astype(np.int64) * n_comp + comp[seeds, None])
+    ek = ek[border[ek // n_comp]]
+    runs = nodes - np.bincount(ek % n_comp, minlength=n_comp)
+    bad = (runs == 1) | (nodes == 0)
+    dangling[seeds] = bad[comp[seeds]]
+    return dangling
+
+
 def propose_steps(surf, G, L, lp, *, max_rings: int = 3, max_chart_fraction: float = 0.3,
                   per_chart: int = 1) -> list[Step]:
     """Steps proposed by the slack LP ``lp`` of dimension ``lp.axis`` (see the module docstring)."""

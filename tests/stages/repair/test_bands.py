@@ -68,3 +68,30 @@ def test_tied_faces_are_found_and_given_back():
     assert tied.tolist() == [True, False, False, False, False, False] and lab[0] == 4
     L2 = _bands.release_tied(F, L, np.full(6, 4, np.int8), np.array([0]), 2)
     assert L2[0] == 4 and (L2[1:] == L[1:]).all()
+
+
+def test_the_ring_cut_is_not_dangling():
+    V, F, L, s, lp, _ = ring_lp()
+    seeds = _bands.seed_components(s, L, lp)[0] >= 0
+    assert seeds.any() and not _bands.dangling_seeds(s, L, lp).any()
+
+
+def test_screw_corner_jumps_dangle_and_cuts_do_not():
+    # the screw's first Z slack LP: one cut across the thread top and one across its bottom, one turn
+    # above the thread start, plus a one-face jump at the core corner of the start on each (it lifts
+    # one vertex there to the next turn): only the one-face jumps dangle
+    V, F = shapes.screw(turns=2)
+    L = labels.closest(face_normals(V, F)[0])
+    s = _surface.surface(V, F)
+    g = labeling_graph(V, F, L)
+    eps = _bands.placement_tie_break(s, g.facet2chart, g.corners)
+    lp = _axis_lp.slack_lp(s, V, L, 2, tau=1e-9, tie_break=eps)
+    comp, n_comp, _, _ = _bands.seed_components(s, L, lp)
+    dangling = _bands.dangling_seeds(s, L, lp)
+    sizes = np.bincount(comp[comp >= 0])
+    hit = np.unique(comp[dangling])
+    assert n_comp == 4 and set(L[comp >= 0].tolist()) == {4, 5}
+    assert sorted(sizes[hit].tolist()) == [1, 1] and (sizes[np.setdiff1d(np.arange(n_comp), hit)] > 5).all()
+    # the dangling faces touch the core corner line x = y = -core/2 of the thread start
+    corner = np.all(np.isclose(V[F[dangling]][..., :2], -0.5), axis=-1).any(axis=1)
+    assert corner.all()

@@ -11,7 +11,7 @@ from stages.mesh.errors import NonManifoldError, RepairInfeasibleError
 from stages.mesh.simplices import face_normals
 from stages.mesh.validity import check_labeling
 from stages.repair import repair
-from stages.repair import _axis_lp
+from stages.repair import _axis_lp, _loop, _surface
 from stages.repair._quick_polycube import quick_polycube
 from stages.tetrahedralize import tetrahedralize
 
@@ -63,7 +63,7 @@ def test_ring_and_tray_get_one_step(shape, charts_before):  # T3, T4
     r = repair(X, F, L, X)
     m = r.metrics
     assert m.infeasible_axes_before == [2]  # ... but infeasible in Z only
-    assert m.infeasible_axes_after == [] and m.converged
+    assert m.infeasible_axes_after == [] and m.converged and not m.strict_cuts  # the first pass suffices
     assert m.steps_inserted == 1 and r.step_axis.tolist() == [2]
     assert_steps_hold_their_faces(r)
     band = r.step_faces
@@ -116,12 +116,6 @@ def assert_steps_hold_their_faces(r):
         assert (r.L[r.step_faces[a:b]] == lab).all()
 
 
-@pytest.mark.xfail(strict=True, reason="open: the screw ends feasible in every LP but strictly invalid (a 1-face "
-                   "step, +-X and +-Y charts touching at the core edge of the thread start) and its fast polycube "
-                   "folds 1.3% of the faces by Z. The Z LP's cheapest jumps lower the inner corner of the thread "
-                   "start; a realisable labelling needs two bands per ramp, each bottom band after its top band "
-                   "along the thread (an X order the Z LP does not see); one band per ramp would need coplanar "
-                   "+X and -X walls at the core edge")
 def test_screw_gets_a_step_on_each_helical_chart():  # T5
     X, F = tets(*shapes.screw(turns=2))
     L = closest(X, F)
@@ -135,11 +129,28 @@ def test_screw_gets_a_step_on_each_helical_chart():  # T5
     assert m.quick_polycube_flipped < 0.01 * len(F)
     # a band on the +Z top and on the -Z bottom of the thread
     assert {4, 5} <= set(L[r.step_faces].tolist())
-    # the input has two strict corner violations at the thread start (it is only relaxed-valid); the
-    # corner splitting gives each of them and each band end on the core edge two valence-3 corners
+    # the input has two strict corner violations at the thread start (it is only relaxed-valid)
     assert before.valid_relaxed and before.invalid_corners == 2
     assert m.labeling.valid and m.converged
     assert m.labeling.invalid_charts == 0 and m.labeling.invalid_boundaries == 0
+    assert m.strict_cuts  # the first pass ends strictly invalid: the labels are the strict pass's
+    assert m.steps_inserted == 4  # on each helical chart one cut per turn
+    assert_steps_hold_their_faces(r)
+
+
+def test_screw_needs_both_strict_cut_rules():
+    # the first pass follows the LP's cheapest cuts (one per helical chart, one turn above the thread
+    # start, kept realisable-looking by one-face corner jumps) and ends strictly invalid; without the
+    # retry of steps that break another axis, the strict pass ends with Y infeasible (the cut's walls
+    # then lie in the planes of the core's opposite faces)
+    X, F = tets(*shapes.screw(turns=2))
+    L = closest(X, F)
+    surf, _ = _surface.compact(X, F)
+    Y = X[surf.vert]
+    outcomes = [_loop.run(surf, Y, L, _loop.Options(**kw))
+                for kw in (dict(), dict(strict_cuts=True, step_retries=0), dict(strict_cuts=True))]
+    assert [_loop._converged(Y, surf.F, o) for o in outcomes] == [False, False, True]
+    assert outcomes[1].infeasible_after == [1]
 
 
 def test_noisy_box_is_cleaned_without_steps():  # T6
