@@ -38,8 +38,9 @@ from ..mesh.errors import StageFailedError
 from ..mesh.simplices import face_normals
 from ._direction_field import wall_directions
 
-#: methods tried in order when HiGHS reports a numerical failure (status 4)
-_METHODS = ("highs-ds", "highs", "highs-ipm")
+#: (method, presolve) tried in order when HiGHS reports a numerical failure (status 4); HiGHS's presolve
+#: fails ("Not Set") on some feasibility LPs of free heights that every method solves without it
+_METHODS = (("highs-ds", True), ("highs-ds", False), ("highs", True), ("highs-ipm", False))
 
 
 @dataclass(frozen=True)
@@ -151,18 +152,20 @@ def horizontal_classes(F, L, d, nV, faces=None):
 
 
 def _solve(c, A_ub, b_ub, A_eq, b_eq, bounds, *, allow_infeasible: bool) -> Solve:
-    """linprog with the dual simplex first; status 4 (numerical) retries with the next method."""
+    """linprog with the dual simplex first; status 4 (numerical) retries with the next of ``_METHODS``."""
     t0 = time.perf_counter()
-    for retries, method in enumerate(_METHODS):
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method=method)
+    names = [m if presolve else f"{m} (no presolve)" for m, presolve in _METHODS]
+    for retries, (method, presolve) in enumerate(_METHODS):
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method=method,
+                      options={"presolve": presolve})
         if res.status == 0 or (res.status == 2 and allow_infeasible):
-            return Solve(res.x if res.status == 0 else None, int(res.status), method, retries,
+            return Solve(res.x if res.status == 0 else None, int(res.status), names[retries], retries,
                          time.perf_counter() - t0)
         if res.status != 4:
             break
     raise StageFailedError(
         f"repair LP failed: HiGHS status {res.status} ({res.message}) after {retries + 1} methods "
-        f"{list(_METHODS[:retries + 1])}. The reference geometry has near-degenerate walls; refine or clean the mesh."
+        f"{names[:retries + 1]}. The reference geometry has near-degenerate walls; refine or clean the mesh."
     )
 
 
@@ -238,7 +241,7 @@ def slack_lp(surf, G, L, d, *, free=None, W: float = 1e4, tie_break=None,
         vertices are merged), which shrinks the LP to the conflicting region (§4.9). Default: all.
     W : float
         Weight of a jump per unit cut length (Sokolov-Ray's 10000).
-    tie_break : (nF,) float64 in [0, 0.1], optional
+    tie_break : (nF,) float64 >= 0, optional
         Relative extra cost per face (epsilon), to make the cut location unique.
     tau : float
         Infeasibility threshold on the slack.
@@ -285,11 +288,22 @@ def slack_lp(surf, G, L, d, *, free=None, W: float = 1e4, tie_break=None,
     return SlackLP(d, h, faces, tv, slack, tau, slack <= tau, sol)
 
 
+#: entries of a face's scaled gradients below this fraction of its largest are round-off, set to 0
+SNAP_REL = 1e-6
+
+
 def scaled_gradients(G, F):
-    """(nF, 3, 3) 2A_t grad phi_k of the three hat functions of every face: n x (p_{k+2} - p_{k+1})."""
+    """(nF, 3, 3) 2A_t grad phi_k of the three hat functions of every face: n x (p_{k+2} - p_{k+1}).
+
+    Entries below ``SNAP_REL`` x the face's largest are zeroed: on an axis-aligned face they are
+    exactly 0 up to the round-off of the input coordinates (a CAD mesh read from OBJ), and HiGHS fails
+    on rows that mix 1e-12 with 1e-1 (status 4 with every method)."""
     N, _ = face_normals(G, F)
     P = G[F]
-    return np.cross(N[:, None, :], np.roll(P, -2, axis=1) - np.roll(P, -1, axis=1))
+    g = np.cross(N[:, None, :], np.roll(P, -2, axis=1) - np.roll(P, -1, axis=1))
+    scale = np.abs(g).max(axis=(1, 2), keepdims=True)
+    g[np.abs(g) < SNAP_REL * scale] = 0.0
+    return g
 
 
 def _plane_gradient_rows(surf, G, faces, d, cls, k, area_rel: float = 1e-10):

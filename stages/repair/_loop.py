@@ -14,12 +14,12 @@ and -d charts that a plane class forces coplanar are cut apart (:func:`._opposit
 when that makes no axis infeasible; only then, so that the rounds run as without them (cutting inside
 the rounds changed the steps and lost a model that the rounds alone repair).
 
-:func:`repair_labels` runs the loop a second time with ``strict_cuts`` when the first pass ends with one
-axis infeasible or the labels strictly invalid: every jump must cut its chart, and steps that make
-another axis infeasible are replaced by the LP's next placement. A screw thread needs it: the slack
-LP's cheapest cut (one per helical chart, one turn above the thread start) is only LP-realisable
-through one-face jumps at the start's core corner and puts the new walls in the planes of the core's
-opposite faces; two cuts per chart, one per turn, are realisable.
+:func:`repair_labels` runs the loop a second time with ``strict_cuts`` when the first pass does not
+converge on labels with at most one infeasible axis: every jump must cut its chart, and a cut at a
+chart corner costs up to ``1 + STRICT_TIE_BREAK`` times one far from the corners. A screw thread
+needs both: the slack LP's cheapest cut (one per helical chart, one turn above the thread start) is
+LP-realisable only through one-face jumps at the start's core corner and puts the new walls in the
+planes of the core's opposite faces; one cut per chart and turn, away from the core's edges, is.
 """
 from __future__ import annotations
 
@@ -40,6 +40,11 @@ from ._surface import Surface
 from ._witness import conflict_region
 
 
+#: tie-break of the strict pass: a cut at a chart corner costs up to 4x one far from the corners, more
+#: than the doubled total jump of one cut per turn that a screw thread needs instead of one at its start
+STRICT_TIE_BREAK = 3.0
+
+
 @dataclass(frozen=True)
 class Options:
     """Knobs of the loop (the public function's keyword arguments, bundled)."""
@@ -55,8 +60,7 @@ class Options:
     cleanup: bool = True
     split_corners: bool = True   # final one-ring fan relabels at strictly invalid corners (§4.5.6), counted as cleanup
     lp_region_rings: int = 3     # slack LP on the loop region widened by this many vertex rings; < 0: whole surface
-    strict_cuts: bool = False    # every jump must cut its chart, no step may make another axis infeasible
-    step_retries: int = 2        # (strict_cuts) slack LP solves without the steps that break another axis
+    strict_cuts: bool = False    # every jump must cut its chart (the LP solved again without the others)
     min_progress: float = 0.5    # stop when a round does not remove this fraction of the previous round's LP slack
 
 
@@ -81,13 +85,15 @@ class Outcome:
 
 
 def repair_labels(surf: Surface, Y, L, opt: Options) -> Outcome:
-    """:func:`run`; when that leaves one axis infeasible or the labels strictly invalid, :func:`run`
-    again with ``strict_cuts``, whose outcome is kept if it converges (the first pass's is kept
-    otherwise: it repairs a benchmark model, hexme_n10o_qtorus_cyl, that the strict pass does not)."""
+    """:func:`run`; when that does not converge on labels with at most one infeasible axis, :func:`run`
+    again with ``strict_cuts`` and a tie-break of at least ``STRICT_TIE_BREAK``, whose outcome is kept
+    if it converges (the first pass's is kept otherwise: it repairs a benchmark model,
+    hexme_n10o_qtorus_cyl, that the strict pass does not)."""
     out = run(surf, Y, L, opt)
-    if opt.strict_cuts or len(out.infeasible_after) > 1 or _converged(Y, surf.F, out):
-        return out  # two axes left infeasible: not a matter of where the cuts go (and the pass is costly)
-    strict = run(surf, Y, L, dataclasses.replace(opt, strict_cuts=True))
+    if opt.strict_cuts or len(out.infeasible_before) > 1 or _converged(Y, surf.F, out):
+        return out  # two axes infeasible from the start: the pass costs as much as the first, or more
+    strict_opt = dataclasses.replace(opt, strict_cuts=True, tie_break=max(opt.tie_break, STRICT_TIE_BREAK))
+    strict = run(surf, Y, L, strict_opt)
     keep, other = (strict, out) if _converged(Y, surf.F, strict) else (out, strict)
     keep.lp_s += other.lp_s
     keep.lp_retries += other.lp_retries
@@ -130,7 +136,20 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
     order_shift = 0
     last_slack = np.inf
     for rnd in range(opt.max_rounds):
-        out.L = _tidy(surf, Y, out.L, opt, out, rnd, invalidity)
+        if opt.cleanup:
+            Lc, _ = cleanup(Y, F, out.L, teeth=True, TT=TT)
+            if out.steps:  # a narrow step band looks like an island to the cleanup: the steps stay
+                on = np.concatenate([f for _, f, _ in out.steps])
+                Lc[on] = out.L[on]
+            if (Lc != out.L).any() and _breaks_an_axis(Y, F, Lc, out.L, rnd, opt, out):
+                Lc = out.L  # e.g. an unspiked boundary that turns back along a wall's upward direction
+            out.cleanup_changed += int((Lc != out.L).sum())
+            out.L = Lc
+        Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
+        if n_bands:
+            out.opposite_bands += n_bands
+            out.L = Lo
+        out.L = _untie(F, out.L, invalidity, out)
         untouched = rnd == 0 and np.array_equal(out.L, L)
         bad = list(out.infeasible_before) if untouched else infeasible_axes(Y, F, out.L, opt, out)
         out.rounds = rnd + 1
@@ -149,7 +168,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         bad = bad[order_shift % len(bad):] + bad[:order_shift % len(bad)]
         inserted, slack = 0, 0.0
         for d in bad:
-            n, s = _step_axis(surf, Y, d, opt, tau, out, rnd, invalidity, bad)
+            n, s = _step_axis(surf, Y, d, opt, tau, out, rnd, invalidity)
             inserted, slack = inserted + n, slack + s
         if inserted == 0:
             order_shift += 1  # deadlock: another axis first next round (Sokolov-Ray §10.3)
@@ -157,31 +176,14 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             out.stopped_by_guard = True  # the steps of the last round did not lower the jumps needed
             break
         last_slack = slack if inserted else last_slack
-    # the last round's steps may touch opposite charts
+    # the last round's steps may have made every axis feasible (its corners are then split as above),
+    # and they may touch opposite charts
     axes = infeasible_axes(Y, F, out.L, opt, out)
+    if not axes and opt.split_corners:
+        _split_corners(Y, F, TT, opt, out)
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
     out.infeasible_after = axes if cut_axes is None else cut_axes
     return out
-
-
-def _tidy(surf, Y, L, opt: Options, out: Outcome, rnd, invalidity):
-    """The start of a round: local cleanup (the step bands of ``out.steps`` stay, and no cleanup that
-    makes an axis infeasible), opposite-label bands, tied faces untied; counted in ``out``."""
-    F, TT = surf.F, surf.TT
-    if opt.cleanup:
-        Lc, _ = cleanup(Y, F, L, teeth=True, TT=TT)
-        if out.steps:  # a narrow step band looks like an island to the cleanup: the steps stay
-            on = np.concatenate([f for _, f, _ in out.steps])
-            Lc[on] = L[on]
-        if (Lc != L).any() and _breaks_an_axis(Y, F, Lc, L, rnd, opt, out):
-            Lc = L  # e.g. an unspiked boundary that turns back along a wall's upward direction
-        out.cleanup_changed += int((Lc != L).sum())
-        L = Lc
-    Lo, n_bands = _opposite.separate_opposite(Y, F, L, TT, invalidity)
-    if n_bands:
-        out.opposite_bands += n_bands
-        L = Lo
-    return _untie(F, L, invalidity, out)
 
 
 def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
@@ -202,94 +204,49 @@ def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
     return new
 
 
-def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity, bad=()) -> tuple[int, float]:
+def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> tuple[int, float]:
     """Slack LP of axis d (in Y), then one step per horizontal chart; returns (#steps, LP slack).
-
-    With ``opt.strict_cuts``, the LP may not jump where no band cuts a chart
-    (:func:`_without_dangling_jumps`), and steps that make an axis outside ``bad`` (this round's
-    infeasible axes) infeasible are not taken while the LP finds another placement: it is solved again
-    with the horizontal faces around their seeds kept flat, up to ``opt.step_retries`` times (a screw
-    thread's cheapest cut, one turn above the thread start, needs coplanar opposite walls there; two
-    cuts per turn do not). When every placement breaks an axis, the first one is taken."""
+    With ``opt.strict_cuts``, the LP may not jump where no band cuts a chart (:func:`_without_dangling_jumps`)."""
     F = surf.F
     g = labeling_graph(Y, F, out.L, TT=surf.TT)
     eps = _bands.placement_tie_break(surf, g.facet2chart, g.corners, eps=opt.tie_break)
     lp = _slack_lp(surf, Y, d, opt, eps, tau, out)
-    flat = np.zeros(len(F), dtype=bool)
     if opt.strict_cuts:
-        lp, flat = _without_dangling_jumps(surf, Y, d, opt, eps, tau, out, lp, flat)
+        lp = _without_dangling_jumps(surf, Y, d, opt, eps, tau, out, lp)
     if lp.feasible:
         out.lp_disagreements += 1  # the feasibility LP said infeasible: tolerance trouble
         return 0, 0.0
-    hor = labels.axis(out.L) == d
-    first = tried = _placement(surf, Y, out.L, lp, opt, invalidity)
-    chosen = None if opt.strict_cuts else first
-    for attempt in range(opt.step_retries + 1 if opt.strict_cuts else 0):
-        if tried is None or not _breaks_another_axis(surf, Y, tried, d, bad, opt, out, rnd, invalidity):
-            chosen = tried
-            break
-        if attempt == opt.step_retries:
-            break
-        near = np.zeros(surf.nV, dtype=bool)
-        near[F[np.concatenate([st.candidates[-1] for st in tried[1]])].ravel()] = True
-        flat = flat | (hor & near[F].any(axis=1))
-        try:
-            lp = _slack_lp(surf, Y, d, opt, eps, tau, out, flat=flat)
-        except StageFailedError:  # the kept faces leave no solution: no other placement
-            break
-        if lp.feasible:
-            break
-        lp, flat = _without_dangling_jumps(surf, Y, d, opt, eps, tau, out, lp, flat)
-        tried = _placement(surf, Y, out.L, lp, opt, invalidity)
-    chosen = chosen or first
-    if chosen is None:
-        return 0, lp.slack
-    out.L, steps, placed, slack = chosen
-    out.steps.extend((st, f, rnd) for st, f in zip(steps, placed))
-    return len(steps), slack
-
-
-def _placement(surf, Y, L, lp, opt: Options, invalidity):
-    """(labels, steps, bands, LP slack) of the steps that ``lp`` proposes, or None when it proposes none."""
-    steps = _bands.propose_steps(surf, Y, L, lp, max_rings=opt.max_rings, max_chart_fraction=opt.max_chart_fraction)
+    steps = _bands.propose_steps(surf, Y, out.L, lp, max_rings=opt.max_rings,
+                                 max_chart_fraction=opt.max_chart_fraction)
     if not steps:
-        return None
-    L, placed = _bands.place_steps(L, steps, invalidity, F=surf.F)
-    return L, steps, placed, lp.slack
+        return 0, lp.slack
+    out.L, placed = _bands.place_steps(out.L, steps, invalidity, F=F)
+    out.steps.extend((s, f, rnd) for s, f in zip(steps, placed))
+    return len(steps), lp.slack
 
 
-def _breaks_another_axis(surf, Y, placement, d, bad, opt: Options, out: Outcome, rnd, invalidity) -> bool:
-    """Whether an axis other than d and ``bad`` is infeasible once the next round has tidied the labels
-    of ``placement`` (an opposite-label band there can tie a new wall to a chart)."""
-    L, steps, placed, _ = placement
-    scratch = dataclasses.replace(out, steps=out.steps + [(st, f, rnd) for st, f in zip(steps, placed)])
-    tidied = _tidy(surf, Y, L, opt, scratch, rnd + 1, invalidity)
-    out.lp_s, out.lp_retries = scratch.lp_s, scratch.lp_retries
-    return bool(set(infeasible_axes(Y, surf.F, tidied, opt, out)) - set(bad) - {d})
-
-
-def _without_dangling_jumps(surf, Y, d, opt, eps, tau, out: Outcome, lp, flat, max_passes: int = 3):
+def _without_dangling_jumps(surf, Y, d, opt, eps, tau, out: Outcome, lp, max_passes: int = 3):
     """The slack LP solved again with the horizontal faces around its dangling jumps
-    (:func:`._bands.dangling_seeds`) also kept flat (besides ``flat``), until it has none, up to
-    ``max_passes`` times. Returns the last LP that could still be solved (kept faces can leave no
-    solution) and is not feasible, and the faces kept flat for it."""
+    (:func:`._bands.dangling_seeds`) kept flat, until it has none, up to ``max_passes`` times; the last
+    LP that could still be solved (kept faces can leave no solution) and is not feasible."""
     F = surf.F
     hor = labels.axis(out.L) == d
+    flat = np.zeros(len(F), dtype=bool)
     for _ in range(max_passes):
         dangling = _bands.dangling_seeds(surf, out.L, lp)
         if lp.feasible or not dangling.any():
             break
         near = np.zeros(surf.nV, dtype=bool)
         near[F[dangling].ravel()] = True
-        more = flat | (hor & near[F].any(axis=1))
+        flat |= hor & near[F].any(axis=1)
         try:
-            trial = _slack_lp(surf, Y, d, opt, eps, tau, out, flat=more)
+            trial = _slack_lp(surf, Y, d, opt, eps, tau, out, flat=flat)
         except StageFailedError:  # the kept faces leave no solution: the jumps must be there
             break
         if trial.feasible:
             break
-        lp, flat = trial, more
-    return lp, flat
+        lp = trial
+    return lp
 
 
 def _slack_lp(surf, Y, d, opt, eps, tau, out: Outcome, flat=None):

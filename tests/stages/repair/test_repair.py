@@ -13,6 +13,7 @@ from stages.mesh.validity import check_labeling
 from stages.repair import repair
 from stages.repair import _axis_lp, _loop, _surface
 from stages.repair._quick_polycube import quick_polycube
+from stages.deform import deform
 from stages.tetrahedralize import tetrahedralize
 
 
@@ -126,7 +127,9 @@ def test_screw_gets_a_step_on_each_helical_chart():  # T5
     assert m.infeasible_axes_after == [] and m.rounds <= 6
     V, Fs = surface_of(X, F)
     assert all_feasible(V, Fs, r.L, L)
-    assert m.quick_polycube_flipped < 0.01 * len(F)
+    # the fast polycube no longer folds by Z (the input's folds, ~6 % of the faces, are all Z); the few
+    # X and Y folds are at the walls of the wide step bands
+    assert m.quick_polycube_flipped_axes[2] < 0.002 * len(F) and m.quick_polycube_flipped < 0.015 * len(F)
     # a band on the +Z top and on the -Z bottom of the thread
     assert {4, 5} <= set(L[r.step_faces].tolist())
     # the input has two strict corner violations at the thread start (it is only relaxed-valid)
@@ -138,19 +141,42 @@ def test_screw_gets_a_step_on_each_helical_chart():  # T5
     assert_steps_hold_their_faces(r)
 
 
-def test_screw_needs_both_strict_cut_rules():
+@pytest.mark.parametrize("turns, converged", [(1, [False, True, False, True]), (2, [False, False, True, True])])
+def test_screw_needs_both_strict_cut_rules(turns, converged):
     # the first pass follows the LP's cheapest cuts (one per helical chart, one turn above the thread
-    # start, kept realisable-looking by one-face corner jumps) and ends strictly invalid; without the
-    # retry of steps that break another axis, the strict pass ends with Y infeasible (the cut's walls
-    # then lie in the planes of the core's opposite faces)
-    X, F = tets(*shapes.screw(turns=2))
+    # start, LP-realisable through one-face corner jumps) and ends strictly invalid or infeasible;
+    # keeping the LP off the dangling jumps, and making cuts at chart corners dearer, are each needed
+    # for one of the two screws (options: none, strict cuts, tie-break, both)
+    X, F = tets(*shapes.screw(turns=turns))
     L = closest(X, F)
     surf, _ = _surface.compact(X, F)
     Y = X[surf.vert]
-    outcomes = [_loop.run(surf, Y, L, _loop.Options(**kw))
-                for kw in (dict(), dict(strict_cuts=True, step_retries=0), dict(strict_cuts=True))]
-    assert [_loop._converged(Y, surf.F, o) for o in outcomes] == [False, False, True]
-    assert outcomes[1].infeasible_after == [1]
+    strict = _loop.STRICT_TIE_BREAK
+    kws = (dict(), dict(strict_cuts=True), dict(tie_break=strict), dict(strict_cuts=True, tie_break=strict))
+    outcomes = [_loop.run(surf, Y, L, _loop.Options(**kw)) for kw in kws]
+    assert [_loop._converged(Y, surf.F, o) for o in outcomes] == converged
+
+
+def test_screw_repair_in_the_deformed_geometry():
+    # as in the pipeline: the LPs run in the rotation-deformed shape; there the second cuts halve the
+    # LP slack almost exactly and the progress guard stops the loop, after which the corners are split
+    V, F = shapes.screw(turns=2)
+    t = tetrahedralize(V, F, backend="tetgen", edge_length_rel=1.5)
+    Y = deform(t.X, t.T, t.F).Y
+    r = repair(t.X, t.F, closest(t.X, t.F), Y)
+    assert r.metrics.converged and r.metrics.strict_cuts and r.metrics.steps_inserted == 4
+
+
+def test_screw_repair_survives_round_off():
+    # coordinates off by up to 4e-9 (a mesh written with 8 digits and read back): the LP rows of the
+    # axis-aligned faces then mix 1e-12 with 1e-1, and HiGHS failed with status 4 on every method
+    # before the coefficient snap and the retry without presolve (either one suffices here)
+    X, F = tets(*shapes.screw(turns=2))
+    L = closest(X, F)
+    rng = np.random.default_rng(2)
+    Xn = X + (rng.random(X.shape) - 0.5) * 8e-9
+    r = repair(Xn, F, L, Xn)
+    assert r.metrics.converged and r.metrics.strict_cuts and r.metrics.steps_inserted == 4
 
 
 def test_noisy_box_is_cleaned_without_steps():  # T6
