@@ -87,8 +87,8 @@ class Outcome:
 def repair_labels(surf: Surface, Y, L, opt: Options) -> Outcome:
     """:func:`run`; when that does not converge on labels with at most one infeasible axis, :func:`run`
     again with ``strict_cuts`` and a tie-break of at least ``STRICT_TIE_BREAK``, whose outcome is kept
-    if it converges (the first pass's is kept otherwise: it repairs a benchmark model,
-    hexme_n10o_qtorus_cyl, that the strict pass does not)."""
+    if it converges. The first pass is the paper's placement (near-corner cuts barely dearer), which the
+    benchmark models were validated with; as a fallback the strict pass changes none of their labels."""
     out = run(surf, Y, L, opt)
     if opt.strict_cuts or len(out.infeasible_before) > 1 or _converged(Y, surf.F, out):
         return out  # two axes infeasible from the start: the pass costs as much as the first, or more
@@ -206,6 +206,7 @@ def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
 
 def _step_axis(surf, Y, d, opt, tau, out: Outcome, rnd, invalidity) -> tuple[int, float]:
     """Slack LP of axis d (in Y), then one step per horizontal chart; returns (#steps, LP slack).
+
     With ``opt.strict_cuts``, the LP may not jump where no band cuts a chart (:func:`_without_dangling_jumps`)."""
     F = surf.F
     g = labeling_graph(Y, F, out.L, TT=surf.TT)
