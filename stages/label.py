@@ -18,7 +18,7 @@ from .mesh.label_cleanup import cleanup as cleanup_labels
 from .mesh.simplices import face_normals
 from .mesh.validity import LabelingReport, check_labeling
 
-VERSION = 3
+VERSION = 4
 
 
 @dataclass(frozen=True)

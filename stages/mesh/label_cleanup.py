@@ -179,12 +179,17 @@ def cleanup(
     L = L0.copy()
     min_area = min_chart_area_rel * mean_edge_length(V, F) ** 2
     score, g = invalidity_count(V, F, L, TT)
+    present = np.bincount(L, minlength=6) > 0
+
+    def keeps_labels(Lx):  # every closed polycube has all six labels: a cleanup never removes one
+        return bool((np.bincount(Lx, minlength=6) > 0)[present].all())
+
     for _ in range(max_passes):
         changed = False
         Ls, _ = unspike(F, L, TT)
         if teeth:
             Ls, _ = untooth(F, Ls, TT)
-        if (Ls != L).any():
+        if (Ls != L).any() and keeps_labels(Ls):
             s_new, g_new = invalidity_count(V, F, Ls, TT)
             if s_new <= score:
                 L, score, g, changed = Ls, s_new, g_new, True
@@ -198,13 +203,13 @@ def cleanup(
             bad, target = bad[order], target[order]
             Lc = _apply(L, g, bad, target)
             s_new, g_new = invalidity_count(V, F, Lc, TT)
-            if s_new <= score:
+            if s_new <= score and keeps_labels(Lc):
                 L, score, g, changed = Lc, s_new, g_new, True
             else:
                 for c, lab in zip(bad[:MAX_SINGLE_TRIES].tolist(), target[:MAX_SINGLE_TRIES].tolist()):
                     Lc = _apply(L, g, np.array([c]), np.array([lab]))
                     s_new, g_new = invalidity_count(V, F, Lc, TT)
-                    if s_new <= score:
+                    if s_new <= score and keeps_labels(Lc):
                         L, score, g, changed = Lc, s_new, g_new, True
                         break  # chart ids changed: continue in the next pass
         if not changed:

@@ -18,6 +18,7 @@ faces it folds.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 10
+VERSION = 11
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -153,6 +154,8 @@ def repair(
     if Y.shape != X.shape:
         raise checks.InvalidMeshError(f"Y must have the shape of X {X.shape}, got {Y.shape}.")
     checks.require_closed_manifold(F, name="F")
+    order, F = _surface.canonical_faces(X, F)  # the result must not depend on the triangle numbering
+    L = L[order]
     surf, _ = _surface.compact(X, F)
     Ys = Y[surf.vert]
     opt = _loop.Options(max_rounds=max_rounds, W=W, eta=eta, beta=beta, tau_rel=tau_rel, tie_break=tie_break,
@@ -164,7 +167,7 @@ def repair(
         out.infeasible_before = _loop.infeasible_axes(Ys, surf.F, L, opt, out)
         out.infeasible_after = list(out.infeasible_before)
     if enabled and raise_infeasible and out.infeasible_after:
-        raise _infeasible_error(surf, Ys, out)
+        raise _infeasible_error(surf, Ys, out, order)
     report = check_labeling(Ys, surf.F, out.L)
     q = quick_polycube(Ys, surf.F, out.L)
     flipped = (q.n_flipped, quick_polycube(Ys, surf.F, L).n_flipped,
@@ -183,7 +186,7 @@ def repair(
             report, reverted = before, True
             qp = quick_polycube(Ys, surf.F, L)
             flipped = (qp.n_flipped, qp.n_flipped, flipped_per_axis(Ys, surf.F, L, qp.P).sum(axis=1).tolist())
-    result = _result(out, L, report, flipped, enabled, reverted)
+    result = _in_caller_order(_result(out, L, report, flipped, enabled, reverted), order)
     if strict.ON:
         _check_result(result, len(F))
     return result
@@ -246,16 +249,25 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
     )
 
 
-def _infeasible_error(surf, Ys, out) -> RepairInfeasibleError:
-    """RepairInfeasibleError naming the axes, the horizontal charts on ascending loops and the witness."""
+def _in_caller_order(r: RepairResult, order) -> RepairResult:
+    """``r`` with its labels and face ids in the caller's face order (``order``: the caller's face of
+    every canonical face, :func:`._surface.canonical_faces`)."""
+    L = np.empty_like(r.L)
+    L[order] = r.L
+    return dataclasses.replace(r, L=L, step_faces=order[r.step_faces].astype(np.int32))
+
+
+def _infeasible_error(surf, Ys, out, order) -> RepairInfeasibleError:
+    """RepairInfeasibleError naming the axes, the horizontal charts on ascending loops and the witness
+    (face ids in the caller's order)."""
     parts, witness = [], []
     for d in out.infeasible_after:
         w = ascending_loops(Ys, surf.F, out.L, d, ell=surf.ell)
-        witness.extend(w.horizontal_faces.tolist())
+        witness.extend(order[w.horizontal_faces].tolist())
         _, cls = horizontal_classes(surf.F, out.L, d, surf.nV)
         loop_labels = sorted({NAMES[x] for x in out.L[w.horizontal_faces].tolist()})
         parts.append(f"{'XYZ'[d]} ({w.n_loops} ascending loops through {len(w.horizontal_faces)} faces of "
-                     f"{loop_labels} charts, first faces {first(w.horizontal_faces)})")
+                     f"{loop_labels} charts, first faces {first(order[w.horizontal_faces])})")
     q = quick_polycube(Ys, surf.F, out.L)
     per_axis = flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist()
     return RepairInfeasibleError(

@@ -62,14 +62,54 @@ class Surface:
 
 
 def compact(X, F):
-    """Renumber the vertices used by ``F``; returns (Surface, X2V) with X2V = -1 for unused vertices."""
+    """Renumber the vertices used by ``F`` in the order of :func:`position_order`; returns (Surface, X2V)
+    with X2V = -1 for unused vertices."""
     X = np.asarray(X, dtype=np.float64)
     used = np.zeros(len(X), dtype=bool)
     used[F.ravel()] = True
     vert = np.flatnonzero(used).astype(np.int32)
+    vert = vert[position_order(X[vert])]
     X2V = np.full(len(X), -1, dtype=np.int32)
     X2V[vert] = np.arange(len(vert), dtype=np.int32)
     return surface(X[vert], X2V[F], vert=vert), X2V
+
+
+def position_order(P, *, rel: float = 1e-7):
+    """Lexicographic (x, y, z) order of the points P (n, 3), coordinates snapped to ``rel`` x the bbox
+    diagonal first, so that round-off (a mesh written to OBJ and read back) does not reorder points
+    that share a coordinate, as on every axis-aligned model."""
+    P = np.asarray(P, dtype=np.float64)
+    if len(P) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = P.min(axis=0)
+    step = rel * max(float(np.linalg.norm(P.max(axis=0) - lo)), 1e-300)
+    return np.lexsort(np.rint((P - lo) / step).T[::-1])
+
+
+def canonical_faces(X, F):
+    """Faces in an order given by the positions of their vertices alone.
+
+    Each face is rotated (orientation kept) to start at its first vertex in :func:`position_order`,
+    and the faces are sorted by their rotated vertex triples. The repair's LPs have degenerate optima
+    (one jump spread over parallel cuts costs the same) and its cleanup flips independent sets chosen
+    by face id, so without this the result would depend on how the caller numbered the triangles
+    (the tet mesher returns a screw's boundary in another order than its input).
+
+    Returns
+    -------
+    order : (nF,) int64, the caller's face of every canonical face
+    F : (nF, 3) int32, the rotated faces ``F[order]``
+    """
+    X = np.asarray(X, dtype=np.float64)
+    F = np.asarray(F)
+    used = np.unique(F)
+    rank = np.zeros(len(X), dtype=np.int64)
+    rank[used[position_order(X[used])]] = np.arange(len(used))
+    R = rank[F]
+    shift = (np.argmin(R, axis=1)[:, None] + np.arange(3)) % 3
+    rows = np.arange(len(F))[:, None]
+    order = np.lexsort(R[rows, shift].T[::-1])
+    return order, np.ascontiguousarray(F[rows, shift][order], dtype=np.int32)
 
 
 def surface(V, F, *, vert=None) -> Surface:

@@ -139,3 +139,19 @@ def test_cleanup_with_teeth_leaves_none():  # the repair's cleanup (the label st
     TT, _ = adjacency.face_adjacency(F)
     L, n = cleanup(V, F, L0, teeth=True, TT=TT)
     assert n > 0 and teeth(F, L, TT) == []
+
+
+def test_cleanup_never_removes_a_label():
+    # a thin plate whose +X side strip is labelled like the bottom: the -Z plane class then reaches the
+    # top rim, every one-face-high side face becomes a tooth, and in this face order the teeth and the
+    # charts left with too few boundaries used to cascade until the whole plate was -Z
+    from stages.repair._surface import canonical_faces
+
+    V, F = shapes.thin_plate()
+    L0 = closest_labels(V, F)
+    L0[L0 == 0] = 5
+    order, F = canonical_faces(V, F)
+    L0 = L0[order]
+    TT, _ = adjacency.face_adjacency(F)
+    L, _ = cleanup(V, F, L0, teeth=True, TT=TT)
+    assert set(L.tolist()) == set(L0.tolist())

@@ -149,8 +149,10 @@ def test_screw_needs_both_strict_cut_rules(turns, converged):
     # for one of the two screws (options: none, strict cuts, tie-break, both)
     X, F = tets(*shapes.screw(turns=turns))
     L = closest(X, F)
-    surf, _ = _surface.compact(X, F)
+    order, Fc = _surface.canonical_faces(X, F)  # as repair() does
+    surf, _ = _surface.compact(X, Fc)
     Y = X[surf.vert]
+    L = L[order]
     strict = _loop.STRICT_TIE_BREAK
     kws = (dict(), dict(strict_cuts=True), dict(tie_break=strict), dict(strict_cuts=True, tie_break=strict))
     outcomes = [_loop.run(surf, Y, L, _loop.Options(**kw)) for kw in kws]
@@ -177,6 +179,18 @@ def test_screw_repair_survives_round_off():
     Xn = X + (rng.random(X.shape) - 0.5) * 8e-9
     r = repair(Xn, F, L, Xn)
     assert r.metrics.converged and r.metrics.strict_cuts and r.metrics.steps_inserted == 4
+
+
+def test_repair_does_not_depend_on_the_triangle_numbering():
+    X, F = tets(*shapes.screw(turns=2))
+    L = closest(X, F)
+    perm = np.random.default_rng(5).permutation(len(F))
+    rolled = np.roll(F[perm], 1, axis=1)  # same orientation, another first vertex
+    a = repair(X, F, L, X)
+    b = repair(X, rolled, L[perm], X)
+    assert a.metrics.converged and np.array_equal(b.L, a.L[perm])
+    steps = lambda r, ids: sorted(sorted(f) for f in np.split(ids[r.step_faces], r.step_ptr[1:-1]))
+    assert steps(b, perm) == steps(a, np.arange(len(F)))
 
 
 def test_noisy_box_is_cleaned_without_steps():  # T6
