@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .simplices import face_normals
+
 #: VTK hexahedron corner offsets (unit cube): bottom 0-3 counter-clockwise seen from +z, top 4-7 above them
 HEX_CORNERS = np.array(
     [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int32
@@ -108,7 +110,7 @@ def distance_quantile_rel(PA, FA, VB, FB, q: float = 0.99):
     """
     _, dB, diag = surface_distances(PA, FA, VB, FB)
     VB, FB = np.asarray(VB, dtype=np.float64), np.asarray(FB, dtype=np.int64)
-    area = 0.5 * np.linalg.norm(np.cross(VB[FB[:, 1]] - VB[FB[:, 0]], VB[FB[:, 2]] - VB[FB[:, 0]]), axis=1)
+    _, area = face_normals(VB, FB)
     weight = np.bincount(FB.ravel(), np.repeat(area / 3.0, 3), minlength=len(VB))[np.unique(FB)]
     order = np.argsort(dB)
     cumulative = np.cumsum(weight[order])

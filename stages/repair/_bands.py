@@ -82,12 +82,11 @@ def dangling_seeds(surf, L, lp):
     minus the border edges of the seed faces (a forest of paths); a component touching a whole border
     loop counts as a cut.
     """
-    comp, n_comp, _, _ = seed_components(surf, L, lp)
+    comp, n_comp, _, facet2chart = seed_components(surf, L, lp)
     dangling = np.zeros(surf.nF, dtype=bool)
     if n_comp == 0:
         return dangling
     E2F = surf.E2F
-    facet2chart = charts(surf.F, L, surf.TT)[1]
     border = (E2F[:, 1] >= 0) & (facet2chart[E2F[:, 0]] != facet2chart[np.maximum(E2F[:, 1], 0)])
     on_border = np.zeros(surf.nV, dtype=bool)
     on_border[surf.E[border].ravel()] = True

@@ -234,8 +234,10 @@ def _without_dangling_jumps(surf, Y, d, opt, eps, tau, out: Outcome, lp, max_pas
     hor = labels.axis(out.L) == d
     flat = np.zeros(len(F), dtype=bool)
     for _ in range(max_passes):
+        if lp.feasible:
+            break
         dangling = _bands.dangling_seeds(surf, out.L, lp)
-        if lp.feasible or not dangling.any():
+        if not dangling.any():
             break
         near = np.zeros(surf.nV, dtype=bool)
         near[F[dangling].ravel()] = True
