@@ -8,7 +8,8 @@ edited faces; the fast polycube is *not* the reference geometry (§4.2 says it s
 coordinates solve every LP on it: the feasibility decision would be void). Stops when every axis is
 feasible, after ``max_rounds`` rounds, when a (charts, boundaries, corners, invalidity) signature repeats
 (validity-first's guard against cycling), or when a round's steps do not lower the LP slack by
-``min_progress``. Once every axis is feasible, strictly invalid corners are split by one-ring relabels
+``min_progress``. Once every axis is feasible, invalid labels get one more cleanup that does not spare
+the step bands (:func:`_tidy`), then strictly invalid corners are split by one-ring relabels
 that keep every axis feasible and do not collapse walls of the fast polycube (:mod:`._corners`). Last, +d
 and -d charts that a plane class forces coplanar are cut apart (:func:`._opposite.separate_coplanar`),
 when that makes no axis infeasible; only then, so that the rounds run as without them (cutting inside
@@ -155,6 +156,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         out.rounds = rnd + 1
         if not bad:
             out.infeasible_after = []
+            _tidy(Y, F, TT, invalidity, opt, out)
             if opt.split_corners:
                 _split_corners(Y, F, TT, opt, out)
             _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, []))
@@ -179,6 +181,8 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
     # the last round's steps may have made every axis feasible (its corners are then split as above),
     # and they may touch opposite charts
     axes = infeasible_axes(Y, F, out.L, opt, out)
+    if not axes:
+        _tidy(Y, F, TT, invalidity, opt, out)
     if not axes and opt.split_corners:
         _split_corners(Y, F, TT, opt, out)
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
@@ -302,6 +306,28 @@ def _untie(F, L, invalidity, out: Outcome, max_passes: int = 3):
         if not changed:
             break
     return L
+
+
+def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome):
+    """Once every axis is feasible: the cleanup without its teeth and without sparing the steps, after
+    opposite-label bands or without them, whichever leaves the labels least invalid, when that is less
+    invalid than before and keeps every axis feasible. The rounds spare the step bands from the cleanup,
+    and the last round's steps can leave one- or two-face charts at a band's end or touch an opposite
+    chart (hexme_i02o_m2: 3 such charts and one +Y|-Y boundary after its 3 steps)."""
+    if not opt.cleanup or invalidity(out.L) == 0:
+        return
+    Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
+    best = (invalidity(out.L), out.L, 0)
+    for start, bands in ((out.L, 0), (Lo, n_bands)):
+        Lc, _ = cleanup(Y, F, start, teeth=False, TT=TT)
+        score = invalidity(Lc)
+        if score < best[0] and not infeasible_axes(Y, F, Lc, opt, out):
+            best = (score, Lc, bands)
+    _, Lt, bands = best
+    if Lt is not out.L:
+        out.cleanup_changed += int((Lt != out.L).sum())
+        out.opposite_bands += bands
+        out.L = Lt
 
 
 def _split_corners(Y, F, TT, opt: Options, out: Outcome):

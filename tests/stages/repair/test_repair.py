@@ -393,3 +393,21 @@ def test_steps_whose_faces_were_taken_back_are_not_reported(ring):
     assert r.metrics.steps_inserted == 1 and r.step_ptr.tolist() == [0, 3]
     assert r.step_faces.tolist() == top[:3].tolist() and r.step_label.tolist() == [0]
     assert_steps_hold_their_faces(r)
+
+
+def test_tidy_mends_the_one_face_charts_the_last_steps_leave(ring):
+    """The rounds spare the step bands from the cleanup; once every axis is feasible, the final tidy
+    does not (hexme_i02o_m2's 3 steps left 3 one- or two-face charts and a +Y|-Y boundary)."""
+    from stages.mesh.label_cleanup import invalidity_count
+
+    X, F, L, r = ring
+    surf, _ = _surface.compact(X, F)
+    Y = X[surf.vert]
+    broken = r.L.copy()
+    f = r.step_faces[0]
+    broken[f] = labels.opposite(broken[f])  # a one-face chart opposite its band: V1 and V2 broken
+    assert not check_labeling(Y, surf.F, broken).valid
+    out = _loop.Outcome(L=broken.copy(), L_input=L.copy())
+    _loop._tidy(Y, surf.F, surf.TT, lambda Lx: invalidity_count(Y, surf.F, Lx, surf.TT)[0], _loop.Options(), out)
+    assert check_labeling(Y, surf.F, out.L).valid and all_feasible(Y, surf.F, out.L, L)
+    assert out.cleanup_changed >= 1 and (out.L != r.L).sum() <= 3
