@@ -65,6 +65,7 @@ def flat_row(rec: dict) -> dict:
     for stage, t in times.items():
         row[f"t_{stage}"] = round(float(t), 3)
     row["t_total"] = round(sum(float(t) for t in times.values()), 3) if times else None
+    row["tet_refinements"] = s.get("pipeline.tet_refinements", 0)
     for k in ("peak_rss_mb", "peak_rss_method", "wall_s", "stages_cached", "stages_computed", "run", "report"):
         row[k] = rec.get(k)
     return row
@@ -141,6 +142,8 @@ def results_markdown(rows, meta, plots) -> str:
         for r in mrows:
             outcome = ("ok" if not r.get("fallback") else f"grid fallback ({r['fallback']} failed)") \
                 if r["success"] else f"**failed** at {r['failed_stage']}"
+            if r.get("tet_refinements"):
+                outcome += ", on a finer tet mesh"
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)

@@ -152,6 +152,10 @@ def _cmd_cache(args) -> int:
             shutil.rmtree(folder)
             removed += 1
         folder.with_name(f"{folder.name}.failed.json").unlink(missing_ok=True)  # a remembered failure
+    if registry.TET_STAGE in names and start <= names.index(registry.TET_STAGE):
+        from .runner import TET_REFINEMENT_FILE
+
+        (out / TET_REFINEMENT_FILE).unlink(missing_ok=True)  # the finer tet parameters go with the tets
     last = registry.FALLBACK_REPLACES[-1]  # the grid fallback's folder goes with the stages it replaces
     fallback = out / f"{names.index(last) if last in names else 0:02d}_{registry.FALLBACK.name}"
     if last in names and fallback.is_dir() and start <= names.index(last):
@@ -228,6 +232,18 @@ class _ProgressHooks:
 
             self.console.print(f"[yellow]{name} failed on the grid mesh[/yellow] ({escape(_shorten(error))}); meshing "
                                f"again with cells {registry.GRID_REFINEMENT} x as large (pipeline.grid_refinements).")
+
+    def refine_tets(self, memo):
+        if self.progress:  # the stage that failed ends its line; the finer attempt gets lines of its own
+            stage = memo["pipeline.refined_after"].split(":", 1)[0]
+            if stage in self.tasks:
+                self.progress.update(self.tasks[stage], completed=1, description=f"{stage} (failed: finer tets)")
+            self.tasks = {}
+        if not self.quiet:
+            from rich.markup import escape
+
+            self.console.print(f"[yellow]{escape(_shorten(memo['pipeline.refined_after']))}[/yellow]; meshing again "
+                               "from a tet mesh with edges half as long (pipeline.tet_refinements).")
 
     def close(self):
         if self.progress:

@@ -24,14 +24,23 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 def _extra_tables():
     from . import io
 
-    return {"input": (io.load_input, {}), "pipeline": (pipeline_options, {"grid_refinements": (0, 4)})}
+    return {"input": (io.load_input, {}),
+            "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
+                                            "refine_max_tets": (0, None)})}
 
 
-def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1):
+def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
+                     tet_refinements: int = 1, refine_max_tets: int = 60000):
     """How the run goes on when the polycube route fails.
 
     Parameters
     ----------
+    tet_refinements : int
+        When polycube, voxelize or mapback fails, the run starts again from a tet mesh with edges half
+        as long, this many times at most, before the grid fallback (``pipeline.tet_refinements`` in the
+        summary counts them, ``pipeline.refined_after`` says why; 0: straight to the fallback).
+    refine_max_tets : int
+        No tet refinement when the finer mesh would have more tets than this (8 x the failed one's).
     fallback : {'grid', 'none'}
         'grid': when polycube, voxelize or mapback fails, mesh the volume with the grid-based mesher
         (stages/gridmesh.py) and go on with postprocess; the run reports ``fallback.*`` and why.

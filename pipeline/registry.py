@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -93,6 +94,31 @@ def refine_fallback(params: dict, metrics: dict) -> dict:
     """Parameters of :data:`FALLBACK` for a finer mesh than the one whose ``metrics`` are given (a stage
     after it failed on that mesh: parts thinner than a cell fold there)."""
     return dict(params, size=GRID_REFINEMENT * float(metrics["gridmesh.size"]), target_count=0)
+
+
+#: tet edge length of a refined tet mesh, relative to the one the polycube route failed on
+TET_REFINEMENT = 0.5
+
+
+#: the stage whose mesh :func:`refine_tets` refines when the polycube route fails
+TET_STAGE = "tetrahedralize"
+
+
+def refine_tets(params: dict, metrics: dict, max_tets: int) -> dict | None:
+    """Parameters of the tetrahedralize stage for edges :data:`TET_REFINEMENT` x as long as those of the
+    mesh (``metrics``: its stage metrics) that the polycube route failed on, or None when the finer mesh
+    would have more than ``max_tets`` tets (the count grows as the inverse cube of the edge length). A coarse
+    mesh leaves holes and slots a few triangles wide, too few for their charts to unfold
+    (hexme_i02o_m2, i04o, n10o: their polycubes have no fold at half the edge length)."""
+    f = TET_REFINEMENT
+    n_tets = int(metrics.get(f"{TET_STAGE}.n_tets", 0))
+    if n_tets <= 0 or n_tets / f ** 3 > max_tets:
+        return None
+    faces = int(params.get("max_input_faces", 0))
+    return dict(params, edge_length_rel=f * params["edge_length_rel"],
+                edge_length_abs=f * params["edge_length_abs"],
+                min_edge_length_diag=f * params["min_edge_length_diag"],
+                max_input_faces=math.ceil(faces / f ** 2) if faces > 0 else 0)
 
 
 def with_fallback(stages_: tuple) -> tuple:

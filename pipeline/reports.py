@@ -56,6 +56,18 @@ def read_fallback(out) -> dict:
     return {k: v for k, v in data.items() if k.startswith("fallback.")}
 
 
+def read_tet_refinement(out) -> dict:
+    """The ``pipeline.*`` entries of a run folder's ``summary.json``: empty unless its run started again
+    from a finer tet mesh (``pipeline.tet_refinements``, ``pipeline.refined_after``)."""
+    try:
+        data = json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(data, dict) or "pipeline.tet_refinements" not in data:
+        return {}
+    return {k: v for k, v in data.items() if k.startswith("pipeline.")}
+
+
 def key_metrics(flat: dict) -> str:
     parts = []
     for k in KEY_METRICS:

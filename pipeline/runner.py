@@ -77,6 +77,18 @@ def plan(until=None, only=None):
     return chosen, runnable
 
 
+#: run-folder file remembering the finer tet mesh parameters a failed polycube route led to
+TET_REFINEMENT_FILE = "tet_refinement.json"
+
+
+class _RefineTets(Exception):
+    """The polycube route failed on a tet mesh that may be refined: run again from the tet mesh."""
+
+    def __init__(self, memo: dict, rows: list):
+        super().__init__(memo["pipeline.refined_after"])
+        self.memo, self.rows = memo, rows
+
+
 def run(source, out, config, *, until=None, only=None, force=False, hooks=None) -> RunResult:
     """Run (or reuse) every stage up to ``until`` (or just ``only``) for ``source`` into ``out``.
 
@@ -87,9 +99,28 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     ``report.html``, also when a stage fails. When polycube, voxelize or mapback fails and
     ``config["pipeline"]["fallback"] == "grid"``, the grid mesher (registry.FALLBACK) stands in for them;
     when a later stage fails on the grid mesh, the grid mesher runs again with finer cells
-    (``config["pipeline"]["grid_refinements"]`` times at most).
+    (``config["pipeline"]["grid_refinements"]`` times at most). Before the grid mesher, a failed
+    polycube route is retried from a finer tet mesh (``config["pipeline"]["tet_refinements"]`` times at
+    most, :func:`registry.refine_tets`); the run folder remembers the finer parameters
+    (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
     """
     hooks = hooks or _NoHooks()
+    prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
+    memo_ok = not force
+    while True:
+        try:
+            return _run(source, out, config, until=until, only=only, force=force, hooks=hooks,
+                        memo_ok=memo_ok, prior=prior)
+        except _RefineTets as exc:
+            write_json(Path(out) / TET_REFINEMENT_FILE, exc.memo)
+            getattr(hooks, "refine_tets", lambda *_: None)(exc.memo)  # optional hook
+            prior += exc.rows
+            memo_ok = True
+
+
+def _run(source, out, config, *, until, only, force, hooks, memo_ok, prior) -> RunResult:
+    """:func:`run` on one tet mesh; raises :class:`_RefineTets` when the polycube route should be tried
+    again on a finer one."""
     chosen, runnable = plan(until, only)
     full_run = until is None and only is None  # a full run ends with report.html
     hooks.start("input")
@@ -123,6 +154,30 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     row = StageRow("input", "computed" if state != "fresh" else "cached", t_input, folder, flat)
     rows.append(row)
     hooks.end(row)
+
+    tet = registry.TET_STAGE
+    base_tets = config.get(tet)
+    memo = _tet_refinement(out, key, base_tets) if memo_ok else None
+    if memo is not None:
+        config = {**config, tet: memo["params"]}
+    refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
+    tet_refinements_left = config["pipeline"]["tet_refinements"] - refined.get("pipeline.tet_refinements", 0)
+    input_key = key
+
+    def refine_tets(stage_name, error, attempt_rows):
+        """The :class:`_RefineTets` for a failure of ``stage_name`` on the current tet mesh, or None (no
+        refinement left, the tet mesh not computed in this run, or the finer mesh would be too large)."""
+        tets = next((r for r in rows if r.name == tet), None)
+        if (tet_refinements_left <= 0 or stage_name not in registry.FALLBACK_REPLACES or tets is None
+                or tet not in runnable):
+            return None
+        finer = registry.refine_tets(config[tet], tets.metrics, config["pipeline"]["refine_max_tets"])
+        if finer is None:
+            return None
+        memo = {"input_key": input_key, "base": base_tets, "params": finer,
+                "pipeline.tet_refinements": refined.get("pipeline.tet_refinements", 0) + 1,
+                "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}"}
+        return _RefineTets(memo, rows + attempt_rows)
 
     fallback = None  # {"fallback.stage": ..., ...} once the grid mesher stands in for the polycube route
     may_fall_back = (config["pipeline"]["fallback"] == "grid"
@@ -196,9 +251,15 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             continue
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
-        known = _known_failure(folder, key) if (can_fall_back or can_refine) and not force else None
+        can_refine_tets = tet_refinements_left > 0 and stage.name in registry.FALLBACK_REPLACES
+        known = (_known_failure(folder, key) if (can_fall_back or can_refine or can_refine_tets) and not force
+                 else None)
         if known is not None:  # this stage failed on these very inputs before: straight to what follows
             row = StageRow(stage.name, "failed (cached)", known["wall_s"], folder)
+            retry = refine_tets(stage.name, known["error"], [row])
+            if retry is not None:
+                raise retry
+        if known is not None and (can_fall_back or can_refine):
             if can_fall_back:
                 fallback = _fallback_info(stage.name, known["type"], known["error"])
                 stages_, index = fall_back(row), 0
@@ -212,6 +273,12 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
             result = stage.func(**kwargs, **params)
         except HexcubeError as exc:
             failure = {"failed.stage": stage.name, "failed.error": str(exc), "failed.type": type(exc).__name__}
+            retry = refine_tets(stage.name, str(exc), [])
+            if retry is not None:
+                wall = time.perf_counter() - t0
+                _remember_failure(folder, key, exc, wall)
+                retry.rows.append(StageRow(stage.name, "failed", wall, folder))
+                raise retry from None
             if can_fall_back:
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
                 fallback = _fallback_info(stage.name, type(exc).__name__, str(exc))
@@ -225,9 +292,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
-            write_summary(out, rows, failure={**(fallback or {}), **failure})
+            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **failure})
             if full_run:
-                report.write_report(out, rows=rows)
+                report.write_report(out, rows=_shown(prior, rows))
             raise
         wall = time.perf_counter() - t0
         res_arrays = _result_arrays(result)
@@ -255,10 +322,16 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
         rows.append(row)
         hooks.end(row)
-    write_summary(out, rows, failure=fallback)
+    write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {})})
     if full_run:
-        report.write_report(out, rows=rows)
-    return RunResult(out=out, rows=rows)
+        report.write_report(out, rows=_shown(prior, rows))
+    return RunResult(out=out, rows=_shown(prior, rows))
+
+
+def _shown(prior, rows):
+    """The rows of the attempts on coarser tet meshes, then this attempt's after its input row (the input
+    is read once per attempt but is the same)."""
+    return prior + rows[1:] if prior else rows
 
 
 def _failure_file(folder) -> Path:
@@ -280,6 +353,19 @@ def _known_failure(folder, key):
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and data.get("key") == key else None
+
+
+def _tet_refinement(out, input_key, base_params):
+    """The remembered tet refinement of run folder ``out`` (:data:`TET_REFINEMENT_FILE`) when it was made
+    for this input (its stage key) and these tetrahedralize parameters, else None."""
+    import json
+
+    try:
+        memo = json.loads((Path(out) / TET_REFINEMENT_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    ok = isinstance(memo, dict) and memo.get("input_key") == input_key and memo.get("base") == base_params
+    return memo if ok and isinstance(memo.get("params"), dict) else None
 
 
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:
@@ -340,6 +426,9 @@ def status(out, config):
         return [("input", "missing", {})] + [(s.name, "missing", {}) for s in registry.stages()]
     digests = {f"input.{k}": d for k, d in man["outputs"].items()}
     rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
+    memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE))
+    if memo is not None:  # the last run refined the tet mesh
+        config = {**config, registry.TET_STAGE: memo["params"]}
     broken = False
     chain = registry.stages()
     if reports.read_fallback(out):

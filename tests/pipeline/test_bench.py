@@ -274,3 +274,14 @@ def test_a_run_served_from_the_cache_reports_the_peak_of_the_run_that_computed_i
     assert bench._remembered_peak(run, (612.5, "VmHWM"), computed=True) == (612.5, "VmHWM")
     peak, method = bench._remembered_peak(run, (140.0, "VmHWM"), computed=False)
     assert peak == 612.5 and "of the run that computed it" in method
+
+
+def test_a_run_on_a_finer_tet_mesh_says_so_in_the_results_table():
+    from pipeline import bench_results
+
+    rec = {"model": "m", "mode": "on", "success": True, "failed_stage": None, "failure": None,
+           "summary": {"pipeline.tet_refinements": 1, "hex.count": 10}}
+    row = bench_results.flat_row(rec)
+    assert row["tet_refinements"] == 1
+    md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
+    assert "| ok, on a finer tet mesh |" in md

@@ -22,7 +22,8 @@ def write(tmp_path, text):
 
 def test_defaults_come_from_signatures():
     cfg = config.load(None)
-    assert cfg["a"] == {"scale": 1.0} and cfg["b"] == {"offset": 0.0, "mode": "plain", "fail": False}
+    assert cfg["a"] == {"scale": 1.0}
+    assert cfg["b"] == {"offset": 0.0, "mode": "plain", "fail": False, "max_value": float("inf")}
     assert cfg["input"] == {"allow_multiple_components": False}
 
 
@@ -96,6 +97,8 @@ def test_cli_says_when_it_falls_back_and_when_it_refines_the_grid():
     hooks.quiet = False  # messages without the live progress display
     hooks.fallback("polycube", {"fallback.type": "UntangleError", "fallback.error": "[X] charts " + "x" * 300})
     hooks.refine("postprocess", "2 of 9 hexes remain inverted")
+    hooks.refine_tets({"pipeline.refined_after": "polycube: Xp has 3 inverted tets"})
     text = buffer.getvalue()
+    assert "polycube: Xp has 3 inverted tets; meshing again from a tet mesh with edges half as long" in text
     assert "polycube failed (UntangleError: [X] charts" in text and "…" in text and "x" * 201 not in text
     assert "postprocess failed on the grid mesh (2 of 9 hexes remain inverted); meshing again" in text

@@ -219,6 +219,58 @@ def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monk
     assert summary["failed.stage"] == "c" and summary["fallback.grid_refinements"] == 1
 
 
+def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback, monkeypatch, tmp_path):
+    import json
+
+    from pipeline import io as pipeline_io
+
+    # the toy "tet mesh" is a's output, its "edge length" a's scale: b fails on scale 1, not on scale 0.5
+    monkeypatch.setattr(registry, "TET_STAGE", "a")
+    monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
+        dict(params, scale=0.5 * params["scale"]) if metrics["a.value"] > 0.3 else None))
+    src, out = toy_fallback
+    V = pipeline_io.load_input(str(src)).V
+    overrides = [f"b.max_value={0.75 * V.max()}"]
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "failed"), ("a", "computed"), ("b", "computed"),
+        ("c", "computed")]
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * 0.5 * V)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pipeline.tet_refinements"] == 1 and "b cannot do it" in summary["pipeline.refined_after"]
+    assert summary["a.value"] == 0.5 and "fallback.used" not in summary and "failed.stage" not in summary
+    assert summary["time.a"] == pytest.approx(sum(r.wall_s for r in res.rows if r.name == "a"))  # both meshes
+    assert "tet mesh was refined 1 time(s)" in (out / "report.html").read_text()
+    # a rerun starts from the remembered finer mesh: nothing is computed, and the status agrees
+    calls = dict(toy_stages.CALLS)
+    rerun = _run(src, out, overrides)
+    assert set(statuses(rerun).values()) == {"cached"} and toy_stages.CALLS == calls
+    assert [state for _, state, _ in runner.status(out, config.load(None, overrides))] == ["fresh"] * 4
+    assert json.loads((out / "summary.json").read_text())["pipeline.tet_refinements"] == 1
+    # other parameters of the tet stage: the memory does not apply, the coarse mesh is tried first
+    other = _run(src, out, overrides + ["a.scale=0.9"])
+    assert [r.name for r in other.rows] == ["input", "a", "b", "a", "b", "c"]
+    # when the finer mesh fails too, the grid mesher takes over (one refinement by default)
+    fails = _run(src, tmp_path / "run2", ["b.fail=true"])
+    assert [(r.name, r.status) for r in fails.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "failed"), ("a", "computed"), ("b", "failed"),
+        ("g", "computed"), ("c", "computed")]
+    summary = json.loads((tmp_path / "run2" / "summary.json").read_text())
+    assert summary["fallback.stage"] == "b" and summary["pipeline.tet_refinements"] == 1
+    # without refinements the grid mesher takes over at once
+    at_once = _run(src, tmp_path / "run3", ["b.fail=true", "pipeline.tet_refinements=0"])
+    assert [r.name for r in at_once.rows] == ["input", "a", "b", "g", "c"]
+
+
+def test_the_refined_tet_mesh_has_edges_half_as_long_up_to_a_size_limit():
+    params = {"backend": "pytetwild", "edge_length_rel": 1.0, "edge_length_abs": 0.0, "min_edge_length_diag": 0.03,
+              "max_input_faces": 5000, "epsilon": 1e-3}
+    finer = registry.refine_tets(params, {"tetrahedralize.n_tets": 5000}, 60000)
+    assert finer == dict(params, edge_length_rel=0.5, min_edge_length_diag=0.015, max_input_faces=20000)
+    assert registry.refine_tets(params, {"tetrahedralize.n_tets": 8000}, 60000) is None  # 64 000 tets
+    assert registry.refine_tets(params, {}, 60000) is None
+
+
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
     from stages.mesh.errors import StageFailedError
 

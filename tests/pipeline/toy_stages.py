@@ -33,9 +33,10 @@ def stage_a(V, F, *, scale: float = 1.0):
     return RA(Xa=V * scale, metrics=M(float(scale)))
 
 
-def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain", fail: bool = False):
+def stage_b(Xa, *, offset: float = 0.0, mode: Literal["plain", "fancy"] = "plain", fail: bool = False,
+            max_value: float = float("inf")):
     CALLS["b"] += 1
-    if fail:
+    if fail or Xa.max() > max_value:
         raise StageFailedError("b cannot do it.")
     return RB(Xb=Xa + offset, metrics=M(float(offset)))
 
