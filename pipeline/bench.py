@@ -13,6 +13,7 @@ falls back to ``resource.getrusage(RUSAGE_SELF).ru_maxrss``, the peak since the 
 """
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -257,7 +258,8 @@ def share_stages(src, dst, names) -> int:
 
     A folder already holding the same cache key is left alone; returns how many were placed. Safe
     with hard links because stage folders are never modified in place (cache.StageWriter swaps in
-    new folders).
+    new folders). With the tet mesh, its refinement record (:data:`runner.TET_REFINEMENT_FILE`) is
+    copied too, or removed from ``dst`` when ``src`` has none: the other mode starts from the same mesh.
     """
     src, dst = Path(src), Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
@@ -278,6 +280,12 @@ def share_stages(src, dst, names) -> int:
         os.replace(tmp / "x", target)
         shutil.rmtree(tmp, ignore_errors=True)
         placed += 1
+    if registry.TET_STAGE in names:  # the shared tet mesh may be a refined one: its parameters go with it
+        memo = src / runner.TET_REFINEMENT_FILE
+        if memo.is_file():
+            write_json(dst / runner.TET_REFINEMENT_FILE, json.loads(memo.read_text()))
+        else:
+            (dst / runner.TET_REFINEMENT_FILE).unlink(missing_ok=True)
     return placed
 
 

@@ -285,3 +285,16 @@ def test_a_run_on_a_finer_tet_mesh_says_so_in_the_results_table():
     assert row["tet_refinements"] == 1
     md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
     assert "| ok, on a finer tet mesh |" in md
+
+
+def test_sharing_the_tet_mesh_shares_its_refinement_record(tmp_path):
+    from pipeline import runner
+
+    src, dst = tmp_path / "on", tmp_path / "off"
+    src.mkdir()
+    (src / runner.TET_REFINEMENT_FILE).write_text('{"pipeline.tet_refinements": 1}')
+    bench.share_stages(src, dst, ["tetrahedralize", "deform"])
+    assert (dst / runner.TET_REFINEMENT_FILE).read_text().count("tet_refinements") == 1
+    (src / runner.TET_REFINEMENT_FILE).unlink()
+    bench.share_stages(src, dst, ["tetrahedralize"])
+    assert not (dst / runner.TET_REFINEMENT_FILE).exists()
