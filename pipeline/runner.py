@@ -106,21 +106,22 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
-    memo_ok = not force
+    memo = "file" if not force else None
     while True:
         try:
-            return _run(source, out, config, until=until, only=only, force=force, hooks=hooks,
-                        memo_ok=memo_ok, prior=prior)
+            return _run(source, out, config, until=until, only=only, force=force, hooks=hooks, memo=memo,
+                        prior=prior)
         except _RefineTets as exc:
             write_json(Path(out) / TET_REFINEMENT_FILE, exc.memo)
             getattr(hooks, "refine_tets", lambda *_: None)(exc.memo)  # optional hook
             prior += exc.rows
-            memo_ok = True
+            memo = exc.memo  # its count grows by one per attempt: the loop ends
 
 
-def _run(source, out, config, *, until, only, force, hooks, memo_ok, prior) -> RunResult:
-    """:func:`run` on one tet mesh; raises :class:`_RefineTets` when the polycube route should be tried
-    again on a finer one."""
+def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunResult:
+    """:func:`run` on one tet mesh (``memo``: the refinement to apply, "file" for the remembered one if it
+    fits, or None); raises :class:`_RefineTets` when the polycube route should be tried again on a finer
+    one."""
     chosen, runnable = plan(until, only)
     full_run = until is None and only is None  # a full run ends with report.html
     hooks.start("input")
@@ -157,7 +158,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo_ok, prior) -> R
 
     tet = registry.TET_STAGE
     base_tets = config.get(tet)
-    memo = _tet_refinement(out, key, base_tets) if memo_ok else None
+    if memo == "file":
+        memo = _tet_refinement(out, key, base_tets)
     if memo is not None:
         config = {**config, tet: memo["params"]}
     refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
