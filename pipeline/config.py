@@ -35,20 +35,20 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
 
     Parameters
     ----------
+    fallback : {'grid', 'none'}
+        'grid': when polycube, voxelize or mapback fails, mesh the volume with the grid-based mesher
+        (stages/gridmesh.py) and go on with postprocess; the run reports ``fallback.*`` and why.
+        'none': the run stops at the failing stage with its error (after ``tet_refinements``).
+    grid_refinements : int
+        When a stage after the grid mesher fails on its mesh (postprocess: hexes stay inverted in a
+        part thinner than a cell), the grid mesher runs again with cells 0.6 x as large, this many
+        times at most (``fallback.grid_refinements`` counts them; 0: the run stops there).
     tet_refinements : int
         When polycube, voxelize or mapback fails, the run starts again from a tet mesh with edges half
         as long, this many times at most, before the grid fallback (``pipeline.tet_refinements`` in the
         summary counts them, ``pipeline.refined_after`` says why; 0: straight to the fallback).
     refine_max_tets : int
         No tet refinement when the finer mesh would have more tets than this (8 x the failed one's).
-    fallback : {'grid', 'none'}
-        'grid': when polycube, voxelize or mapback fails, mesh the volume with the grid-based mesher
-        (stages/gridmesh.py) and go on with postprocess; the run reports ``fallback.*`` and why.
-        'none': the run stops at the failing stage with its error.
-    grid_refinements : int
-        When a stage after the grid mesher fails on its mesh (postprocess: hexes stay inverted in a
-        part thinner than a cell), the grid mesher runs again with cells 0.6 x as large, this many
-        times at most (``fallback.grid_refinements`` counts them; 0: the run stops there).
     """
 
 

@@ -108,8 +108,8 @@ def refine_tets(params: dict, metrics: dict, max_tets: int) -> dict | None:
     """Parameters of the tetrahedralize stage for edges :data:`TET_REFINEMENT` x as long as those of the
     mesh (``metrics``: its stage metrics) that the polycube route failed on, or None when the finer mesh
     would have more than ``max_tets`` tets (the count grows as the inverse cube of the edge length). A coarse
-    mesh leaves holes and slots a few triangles wide, too few for their charts to unfold
-    (hexme_i02o_m2, i04o, n10o: their polycubes have no fold at half the edge length)."""
+    mesh leaves holes and slots a few triangles wide, too few for their charts to unfold (hexme_i02o,
+    i04o, i12o and n10o of the benchmark mesh through the polycube at half the edge length)."""
     f = TET_REFINEMENT
     n_tets = int(metrics.get(f"{TET_STAGE}.n_tets", 0))
     if n_tets <= 0 or n_tets / f ** 3 > max_tets:
