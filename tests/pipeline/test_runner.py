@@ -250,6 +250,11 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     # other parameters of the tet stage: the memory does not apply, the coarse mesh is tried first
     other = _run(src, out, overrides + ["a.scale=0.9"])
     assert [r.name for r in other.rows] == ["input", "a", "b", "a", "b", "c"]
+    # clearing the cache from the tet stage on forgets the finer parameters; clearing later stages does not
+    from pipeline import cli
+
+    assert cli.main(["cache", "clear", "c", "--out", str(out)]) == 0 and (out / runner.TET_REFINEMENT_FILE).exists()
+    assert cli.main(["cache", "clear", "--out", str(out)]) == 0 and not (out / runner.TET_REFINEMENT_FILE).exists()
     # when the finer mesh fails too, the grid mesher takes over (one refinement by default)
     fails = _run(src, tmp_path / "run2", ["b.fail=true"])
     assert [(r.name, r.status) for r in fails.rows] == [
