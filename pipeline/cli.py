@@ -243,7 +243,8 @@ class _ProgressHooks:
             from rich.markup import escape
 
             self.console.print(f"[yellow]{escape(_shorten(memo['pipeline.refined_after']))}[/yellow]; meshing again "
-                               "from a tet mesh with edges half as long (pipeline.tet_refinements).")
+                               f"from a tet mesh with edges {memo['pipeline.tet_edge_factor']:.2f} x as long "
+                               "(pipeline.tet_refinements).")
 
     def close(self):
         if self.progress:

@@ -48,7 +48,8 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         as long, this many times at most, before the grid fallback (``pipeline.tet_refinements`` in the
         summary counts them, ``pipeline.refined_after`` says why; 0: straight to the fallback).
     refine_max_tets : int
-        No tet refinement when the finer mesh would have more tets than this (8 x the failed one's).
+        The finer tet mesh's edges are only as much shorter as keeps it under this many tets (the count
+        grows 8 x at half the edge length), and no refinement is tried for less than 0.8 x.
     """
 
 

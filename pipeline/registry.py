@@ -96,29 +96,35 @@ def refine_fallback(params: dict, metrics: dict) -> dict:
     return dict(params, size=GRID_REFINEMENT * float(metrics["gridmesh.size"]), target_count=0)
 
 
-#: tet edge length of a refined tet mesh, relative to the one the polycube route failed on
+#: tet edge length of a refined tet mesh, relative to the one the polycube route failed on, at most
+#: (finest) and at least (coarsest: a smaller change is not worth a second run)
 TET_REFINEMENT = 0.5
+TET_REFINEMENT_MIN_GAIN = 0.8
 
 
 #: the stage whose mesh :func:`refine_tets` refines when the polycube route fails
 TET_STAGE = "tetrahedralize"
 
 
-def refine_tets(params: dict, metrics: dict, max_tets: int) -> dict | None:
-    """Parameters of the tetrahedralize stage for edges :data:`TET_REFINEMENT` x as long as those of the
-    mesh (``metrics``: its stage metrics) that the polycube route failed on, or None when the finer mesh
-    would have more than ``max_tets`` tets (the count grows as the inverse cube of the edge length). A coarse
-    mesh leaves holes and slots a few triangles wide, too few for their charts to unfold (hexme_i02o,
-    i04o, i12o and n10o of the benchmark mesh through the polycube at half the edge length)."""
-    f = TET_REFINEMENT
+def refine_tets(params: dict, metrics: dict, max_tets: int) -> tuple[dict, float] | None:
+    """(parameters, edge factor) of the tetrahedralize stage for a finer mesh than the one (``metrics``: its stage
+    metrics) that the polycube route failed on: edges :data:`TET_REFINEMENT` x as long, or as much
+    shorter as ``max_tets`` allows (the tet count grows as the inverse cube of the edge length); None
+    when that is less than a :data:`TET_REFINEMENT_MIN_GAIN` x change. A coarse mesh leaves holes and
+    slots a few triangles wide, too few for their charts to unfold (hexme_i02o, i04o, i12o and n10o of
+    the benchmark mesh through the polycube at half the edge length), and the grid fallback takes its
+    cell size from the tets too."""
     n_tets = int(metrics.get(f"{TET_STAGE}.n_tets", 0))
-    if n_tets <= 0 or n_tets / f ** 3 > max_tets:
+    if n_tets <= 0 or max_tets <= 0:
+        return None
+    f = max(TET_REFINEMENT, (n_tets / max_tets) ** (1.0 / 3.0))
+    if f > TET_REFINEMENT_MIN_GAIN:
         return None
     faces = int(params.get("max_input_faces", 0))
     return dict(params, edge_length_rel=f * params["edge_length_rel"],
                 edge_length_abs=f * params["edge_length_abs"],
                 min_edge_length_diag=f * params["min_edge_length_diag"],
-                max_input_faces=math.ceil(faces / f ** 2) if faces > 0 else 0)
+                max_input_faces=math.ceil(faces / f ** 2) if faces > 0 else 0), f
 
 
 def with_fallback(stages_: tuple) -> tuple:

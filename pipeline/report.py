@@ -307,8 +307,9 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
                      f"{registry.GRID_REFINEMENT} x as large) after {_e(fell_back.get('fallback.refined_after', ''))}")
     refined = reports.read_tet_refinement(out)
     if refined:
-        text += (f"<br>The tet mesh was refined {int(refined['pipeline.tet_refinements'])} time(s) (edges half "
-                 f"as long) after {_e(refined.get('pipeline.refined_after', ''))}")
+        text += (f"<br>The tet mesh was refined {int(refined['pipeline.tet_refinements'])} time(s) (edges "
+                 f"{float(refined.get('pipeline.tet_edge_factor', 0.5)):.2f} x as long) after "
+                 f"{_e(refined.get('pipeline.refined_after', ''))}")
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">

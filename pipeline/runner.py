@@ -176,8 +176,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         finer = registry.refine_tets(config[tet], tets.metrics, config["pipeline"]["refine_max_tets"])
         if finer is None:
             return None
+        finer, factor = finer
         memo = {"input_key": input_key, "base": base_tets, "params": finer,
                 "pipeline.tet_refinements": refined.get("pipeline.tet_refinements", 0) + 1,
+                "pipeline.tet_edge_factor": refined.get("pipeline.tet_edge_factor", 1.0) * factor,
                 "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}"}
         return _RefineTets(memo, rows + attempt_rows)
 

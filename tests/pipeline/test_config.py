@@ -97,8 +97,8 @@ def test_cli_says_when_it_falls_back_and_when_it_refines_the_grid():
     hooks.quiet = False  # messages without the live progress display
     hooks.fallback("polycube", {"fallback.type": "UntangleError", "fallback.error": "[X] charts " + "x" * 300})
     hooks.refine("postprocess", "2 of 9 hexes remain inverted")
-    hooks.refine_tets({"pipeline.refined_after": "polycube: Xp has 3 inverted tets"})
+    hooks.refine_tets({"pipeline.refined_after": "polycube: Xp has 3 inverted tets", "pipeline.tet_edge_factor": 0.5})
     text = buffer.getvalue()
-    assert "polycube: Xp has 3 inverted tets; meshing again from a tet mesh with edges half as long" in text
+    assert "polycube: Xp has 3 inverted tets; meshing again from a tet mesh with edges 0.50 x as long" in text
     assert "polycube failed (UntangleError: [X] charts" in text and "…" in text and "x" * 201 not in text
     assert "postprocess failed on the grid mesh (2 of 9 hexes remain inverted); meshing again" in text

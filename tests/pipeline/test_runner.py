@@ -227,7 +227,7 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     # the toy "tet mesh" is a's output, its "edge length" a's scale: b fails on scale 1, not on scale 0.5
     monkeypatch.setattr(registry, "TET_STAGE", "a")
     monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
-        dict(params, scale=0.5 * params["scale"]) if metrics["a.value"] > 0.3 else None))
+        (dict(params, scale=0.5 * params["scale"]), 0.5) if metrics["a.value"] > 0.3 else None))
     src, out = toy_fallback
     V = pipeline_io.load_input(str(src)).V
     overrides = [f"b.max_value={0.75 * V.max()}"]
@@ -240,7 +240,8 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     assert summary["pipeline.tet_refinements"] == 1 and "b cannot do it" in summary["pipeline.refined_after"]
     assert summary["a.value"] == 0.5 and "fallback.used" not in summary and "failed.stage" not in summary
     assert summary["time.a"] == pytest.approx(sum(r.wall_s for r in res.rows if r.name == "a"))  # both meshes
-    assert "tet mesh was refined 1 time(s)" in (out / "report.html").read_text()
+    assert "tet mesh was refined 1 time(s) (edges 0.50 x as long)" in (out / "report.html").read_text()
+    assert summary["pipeline.tet_edge_factor"] == 0.5
     # a rerun starts from the remembered finer mesh: nothing is computed, and the status agrees
     calls = dict(toy_stages.CALLS)
     rerun = _run(src, out, overrides)
@@ -271,8 +272,11 @@ def test_the_refined_tet_mesh_has_edges_half_as_long_up_to_a_size_limit():
     params = {"backend": "pytetwild", "edge_length_rel": 1.0, "edge_length_abs": 0.0, "min_edge_length_diag": 0.03,
               "max_input_faces": 5000, "epsilon": 1e-3}
     finer = registry.refine_tets(params, {"tetrahedralize.n_tets": 5000}, 60000)
-    assert finer == dict(params, edge_length_rel=0.5, min_edge_length_diag=0.015, max_input_faces=20000)
-    assert registry.refine_tets(params, {"tetrahedralize.n_tets": 8000}, 60000) is None  # 64 000 tets
+    assert finer == (dict(params, edge_length_rel=0.5, min_edge_length_diag=0.015, max_input_faces=20000), 0.5)
+    capped, factor = registry.refine_tets(params, {"tetrahedralize.n_tets": 16000}, 60000)  # 0.64 x: 60 000 tets
+    assert capped["edge_length_rel"] == factor == pytest.approx((16000 / 60000) ** (1 / 3))
+    assert 16000 / capped["edge_length_rel"] ** 3 == pytest.approx(60000)
+    assert registry.refine_tets(params, {"tetrahedralize.n_tets": 40000}, 60000) is None  # 0.87 x: not worth it
     assert registry.refine_tets(params, {}, 60000) is None
 
 
