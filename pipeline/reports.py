@@ -47,25 +47,24 @@ KEY_METRICS = (
 def read_fallback(out) -> dict:
     """The ``fallback.*`` entries of a run folder's ``summary.json``: empty unless its run fell back to
     the grid mesher (``fallback.used``, ``fallback.stage``, ``fallback.type``, ``fallback.error``)."""
-    try:
-        data = json.loads((Path(out) / "summary.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    if not isinstance(data, dict) or "fallback.used" not in data:
-        return {}
-    return {k: v for k, v in data.items() if k.startswith("fallback.")}
+    return _summary_entries(out, "fallback.used", "fallback.")
 
 
 def read_tet_refinement(out) -> dict:
     """The ``pipeline.*`` entries of a run folder's ``summary.json``: empty unless its run started again
     from a finer tet mesh (``pipeline.tet_refinements``, ``pipeline.refined_after``)."""
+    return _summary_entries(out, "pipeline.tet_refinements", "pipeline.")
+
+
+def _summary_entries(out, marker, prefix) -> dict:
+    """The entries of ``summary.json`` whose keys start with ``prefix``, if it has the key ``marker``."""
     try:
         data = json.loads((Path(out) / "summary.json").read_text())
     except (OSError, ValueError):
         return {}
-    if not isinstance(data, dict) or "pipeline.tet_refinements" not in data:
+    if not isinstance(data, dict) or marker not in data:
         return {}
-    return {k: v for k, v in data.items() if k.startswith("pipeline.")}
+    return {k: v for k, v in data.items() if k.startswith(prefix)}
 
 
 def key_metrics(flat: dict) -> str:
