@@ -159,7 +159,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
     tet = registry.TET_STAGE
     base_tets = config.get(tet)
     if memo == "file":
-        memo = _tet_refinement(out, key, base_tets)
+        memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"])
     if memo is not None:
         config = {**config, tet: memo["params"]}
     refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
@@ -359,16 +359,18 @@ def _known_failure(folder, key):
     return data if isinstance(data, dict) and data.get("key") == key else None
 
 
-def _tet_refinement(out, input_key, base_params):
+def _tet_refinement(out, input_key, base_params, allowed):
     """The remembered tet refinement of run folder ``out`` (:data:`TET_REFINEMENT_FILE`) when it was made
-    for this input (its stage key) and these tetrahedralize parameters, else None."""
+    for this input (its stage key) and these tetrahedralize parameters, in at most ``allowed``
+    refinements, else None."""
     import json
 
     try:
         memo = json.loads((Path(out) / TET_REFINEMENT_FILE).read_text())
     except (OSError, ValueError):
         return None
-    ok = isinstance(memo, dict) and memo.get("input_key") == input_key and memo.get("base") == base_params
+    ok = (isinstance(memo, dict) and memo.get("input_key") == input_key and memo.get("base") == base_params
+          and memo.get("pipeline.tet_refinements", 0) <= allowed)
     return memo if ok and isinstance(memo.get("params"), dict) else None
 
 
@@ -430,7 +432,7 @@ def status(out, config):
         return [("input", "missing", {})] + [(s.name, "missing", {}) for s in registry.stages()]
     digests = {f"input.{k}": d for k, d in man["outputs"].items()}
     rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
-    memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE))
+    memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE), config["pipeline"]["tet_refinements"])
     if memo is not None:  # the last run refined the tet mesh
         config = {**config, registry.TET_STAGE: memo["params"]}
     broken = False

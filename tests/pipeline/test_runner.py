@@ -248,6 +248,10 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     assert set(statuses(rerun).values()) == {"cached"} and toy_stages.CALLS == calls
     assert [state for _, state, _ in runner.status(out, config.load(None, overrides))] == ["fresh"] * 4
     assert json.loads((out / "summary.json").read_text())["pipeline.tet_refinements"] == 1
+    # with refinements switched off the remembered finer mesh is not used either
+    plain = _run(src, out, overrides + ["pipeline.tet_refinements=0"], until="a")
+    assert statuses(plain)["a"] == "computed"
+    assert json.loads((out / "summary.json").read_text())["a.value"] == 1.0
     # other parameters of the tet stage: the memory does not apply, the coarse mesh is tried first
     other = _run(src, out, overrides + ["a.scale=0.9"])
     assert [r.name for r in other.rows] == ["input", "a", "b", "a", "b", "c"]
