@@ -71,8 +71,9 @@ def test_shared_model_goes_to_hexes(model, surfaces_dir, tmp_path):
 
 def test_unrealisable_ring_falls_back_to_the_grid_mesher_or_stops_clearly(tmp_path):
     """The ring whose top descends all the way round (T3), with the repair off: the polycube cannot be
-    realised; by default the grid mesher meshes it instead (and the summary says why), and with
-    ``pipeline.fallback = "none"`` the run stops at polycube with a non-zero exit code."""
+    realised, on its tets nor on the finer ones of the retry; by default the grid mesher meshes it
+    instead (and the summary says why), and with ``pipeline.fallback = "none"`` the run stops at
+    polycube with a non-zero exit code."""
     from pipeline.files import write_obj
     from stages.mesh import shapes
 
@@ -87,7 +88,11 @@ def test_unrealisable_ring_falls_back_to_the_grid_mesher_or_stops_clearly(tmp_pa
     assert s["fallback.stage"] == "polycube" and "inverted tets" in s["fallback.error"]
     assert s["hex.inverted"] == 0 and s["hex.count"] > 100 and s["hex.hausdorff_rel"] < 0.03
     assert (out / "07_gridmesh" / "metrics.json").is_file() and not (out / "05_polycube").exists()
-    assert cli.main(args + ["--set", "pipeline.fallback=none"]) != 0
+    assert s["pipeline.tet_refinements"] == 1 and s["pipeline.refined_after"].startswith("polycube: ")
+    memo = json.loads((out / "tet_refinement.json").read_text())
+    assert 0.5 <= s["pipeline.tet_edge_factor"] <= 0.8  # as fine as 60 000 tets allow
+    assert memo["params"]["edge_length_rel"] == pytest.approx(s["pipeline.tet_edge_factor"])
+    assert cli.main(args + ["--set", "pipeline.fallback=none", "--set", "pipeline.tet_refinements=0"]) != 0
     s = _summary(out)
     assert s["failed.stage"] == "polycube" and "fallback.stage" not in s
 
