@@ -26,11 +26,11 @@ def _extra_tables():
 
     return {"input": (io.load_input, {}),
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
-                                            "refine_max_tets": (0, None)})}
+                                            "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0)})}
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
-                     tet_refinements: int = 1, refine_max_tets: int = 60000):
+                     tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05):
     """How the run goes on when the polycube route fails.
 
     Parameters
@@ -50,6 +50,10 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     refine_max_tets : int
         The finer tet mesh's edges are only as much shorter as keeps it under this many tets (the count
         grows 8 x at half the edge length), and no refinement is tried for less than 0.8 x.
+    min_polycube_sj : float
+        A polycube mesh whose minimum scaled Jacobian after postprocess is below this counts as a
+        failure of the polycube route: with ``fallback = 'grid'`` the grid mesher meshes the model
+        instead (0: any polycube mesh is kept). The grid mesh is not held to it.
     """
 
 

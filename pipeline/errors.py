@@ -8,3 +8,7 @@ class ConfigError(HexcubeError, ValueError):
 
 class CacheWarning(UserWarning):
     """A cached stage could not be used and is being recomputed."""
+
+
+class LowQualityError(HexcubeError):
+    """The polycube route's hex mesh is below ``pipeline.min_polycube_sj``: the grid mesher takes over."""

@@ -83,6 +83,13 @@ FALLBACK = Stage("gridmesh", "stages.gridmesh", "gridmesh",
                   "max_cells": (1, None)})
 FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 
+#: stages after the replaced ones whose failure on the polycube route's mesh hands over to the grid mesher
+#: too (postprocess: hexes of the mapped-back mesh that stay inverted)
+FALLBACK_AFTER = ("postprocess",)
+
+#: the metric of a :data:`FALLBACK_AFTER` stage that ``pipeline.min_polycube_sj`` bounds from below
+QUALITY_METRIC = "hex.min_scaled_jacobian"
+
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6
 

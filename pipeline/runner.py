@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cache, io, registry, report, reports
-from .errors import ConfigError
+from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import write_json, write_obj
 
@@ -191,8 +191,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
     stages_ = list(chosen)
 
     def grid_chain():
-        """The stages still to run once the grid mesher stands in for the polycube route."""
-        return [s for s in registry.with_fallback(tuple(chosen)) if s.name not in {r.name for r in rows}]
+        """The stages still to run once the grid mesher stands in for the polycube route (a stage that
+        failed on the polycube route's mesh runs again, on the grid mesh)."""
+        done = {r.name for r in rows if not r.status.startswith("failed")}
+        return [s for s in registry.with_fallback(tuple(chosen)) if s.name not in done]
 
     def fall_back(row):
         """Record the failed stage's ``row``, tell the hooks, and return the grid chain to run on."""
@@ -202,6 +204,21 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         return grid_chain()
 
     refinements_left = config["pipeline"]["grid_refinements"]
+
+    def too_poor(stage_name, row, folder, key):
+        """For a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh's
+        :data:`registry.QUALITY_METRIC` is below ``pipeline.min_polycube_sj``: the failure, remembered for
+        its cache key and set as the run's fallback reason (the grid mesher then takes over); else None."""
+        nonlocal fallback
+        value = row.metrics.get(registry.QUALITY_METRIC)
+        floor = config["pipeline"]["min_polycube_sj"]
+        if stage_name not in registry.FALLBACK_AFTER or value is None or not _below_floor(value, floor):
+            return None
+        exc = LowQualityError(f"{stage_name}: the polycube mesh's {registry.QUALITY_METRIC} {value:.3g} is below "
+                              f"pipeline.min_polycube_sj = {floor:g}")
+        _remember_failure(folder, key, exc, row.wall_s, value=value)
+        fallback = _fallback_info(stage_name, type(exc).__name__, str(exc))
+        return exc
 
     def refine_grid(row, error):
         """A stage after the grid mesher failed on its mesh (``row``, recorded; ``error`` its message): the
@@ -229,7 +246,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         folder = out / _folder(stage)
         state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
-        can_fall_back = may_fall_back and fallback is None and stage.name in registry.FALLBACK_REPLACES
+        can_fall_back = (may_fall_back and fallback is None
+                         and stage.name in registry.FALLBACK_REPLACES + registry.FALLBACK_AFTER)
         can_refine = (fallback is not None and refinements_left > 0 and stage.name != registry.FALLBACK.name
                       and any(r.name == registry.FALLBACK.name for r in rows))
         if not recompute and state == "stale" and stage.name == registry.FALLBACK.name:
@@ -250,6 +268,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
             row = StageRow(stage.name, "cached", float(reports.read_metrics(folder).get("wall_s", 0.0)),
                            folder, reports.read_metrics(folder))
+            if can_fall_back and too_poor(stage.name, row, folder, key) is not None:
+                stages_, index = fall_back(StageRow(stage.name, "failed", row.wall_s, folder)), 0
+                continue
             rows.append(row)
             hooks.end(row)
             continue
@@ -258,6 +279,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         can_refine_tets = tet_refinements_left > 0 and stage.name in registry.FALLBACK_REPLACES
         known = (_known_failure(folder, key) if (can_fall_back or can_refine or can_refine_tets) and not force
                  else None)
+        if (known is not None and known["type"] == LowQualityError.__name__
+                and not _below_floor(known.get("value", -np.inf), config["pipeline"]["min_polycube_sj"])):
+            known = None  # a mesh too poor for an earlier floor, not for this one
         if known is not None:  # this stage failed on these very inputs before: straight to what follows
             row = StageRow(stage.name, "failed (cached)", known["wall_s"], folder)
             retry = refine_tets(stage.name, known["error"], [row])
@@ -324,6 +348,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         digests.update({f"{stage.name}.{k}": d for k, d in out_digests.items()})
         status = "recomputed (corrupt)" if state == "corrupt" else "computed"
         row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
+        if can_fall_back and too_poor(stage.name, row, folder, key) is not None:
+            stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
+            continue
         rows.append(row)
         hooks.end(row)
     write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {})})
@@ -338,14 +365,20 @@ def _shown(prior, rows):
     return prior + rows[1:] if prior else rows
 
 
+def _below_floor(value, floor) -> bool:
+    """Whether a polycube mesh of quality ``value`` fails ``pipeline.min_polycube_sj = floor`` (0: no floor)."""
+    return floor > 0 and value < floor
+
+
 def _failure_file(folder) -> Path:
     return Path(folder).with_name(f"{Path(folder).name}.failed.json")
 
 
-def _remember_failure(folder, key, exc, wall):
+def _remember_failure(folder, key, exc, wall, **extra):
     """Record that the stage failed on the inputs and parameters of ``key`` (next to its folder), so a
     rerun falls back at once instead of repeating a failing solve that can take minutes."""
-    write_json(_failure_file(folder), {"key": key, "type": type(exc).__name__, "error": str(exc), "wall_s": wall})
+    write_json(_failure_file(folder), {"key": key, "type": type(exc).__name__, "error": str(exc), "wall_s": wall,
+                                       **extra})
 
 
 def _known_failure(folder, key):

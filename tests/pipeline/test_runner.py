@@ -284,6 +284,61 @@ def test_the_refined_tet_mesh_has_edges_half_as_long_up_to_a_size_limit():
     assert registry.refine_tets(params, {}, 60000) is None
 
 
+def test_a_stage_that_fails_on_the_polycube_mesh_falls_back_too(toy_fallback, monkeypatch):
+    import json
+
+    from pipeline import io as pipeline_io
+
+    # c (the toy postprocess) fails on b's output (max 1.5) and not on g's (max 1.0)
+    monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
+    src, out = toy_fallback
+    V = pipeline_io.load_input(str(src)).V
+    overrides = ["b.offset=1.0", f"c.limit={V.max() + 0.7}"]
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "computed"), ("c", "failed"), ("g", "computed"),
+        ("c", "computed")]
+    assert np.allclose(cache.load_arrays(out / "03_c")["Xb"], 2 * (V + 0.5))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fallback.stage"] == "c" and "c cannot take values" in summary["fallback.error"]
+    assert "failed.stage" not in summary
+    # a rerun knows that c fails on b's mesh: nothing is computed again
+    calls = dict(toy_stages.CALLS)
+    rerun = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in rerun.rows][3:] == [("c", "failed (cached)"), ("g", "cached"), ("c", "cached")]
+    assert toy_stages.CALLS == calls
+    # with pipeline.fallback = none the run stops at c, as before
+    from stages.mesh.errors import StageFailedError
+
+    with pytest.raises(StageFailedError, match="c cannot take values"):
+        _run(src, out, overrides + ["pipeline.fallback=none"])
+
+
+def test_a_polycube_mesh_below_the_quality_floor_is_meshed_by_the_grid_mesher(toy_fallback, monkeypatch):
+    import json
+
+    # the toy quality is c's value, the sum of its input: negative on b's output, positive on g's
+    monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
+    monkeypatch.setattr(registry, "QUALITY_METRIC", "c.value")
+    src, out = toy_fallback
+    overrides = ["b.offset=-1.0", "pipeline.min_polycube_sj=0.5"]
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "computed"), ("c", "failed"), ("g", "computed"),
+        ("c", "computed")]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fallback.type"] == "LowQualityError" and "below pipeline.min_polycube_sj" in summary["fallback.error"]
+    assert summary["c.value"] > 0.5  # the grid mesh is not held to the floor
+    calls = dict(toy_stages.CALLS)
+    rerun = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in rerun.rows][3:] == [("c", "failed (cached)"), ("g", "cached"), ("c", "cached")]
+    assert toy_stages.CALLS == calls
+    # without a floor the polycube route's mesh is kept (c on b's output again)
+    kept = _run(src, out, ["b.offset=-1.0", "pipeline.min_polycube_sj=0"])
+    assert [r.name for r in kept.rows] == ["input", "a", "b", "c"] and statuses(kept)["c"] == "computed"
+    assert "fallback.used" not in json.loads((out / "summary.json").read_text())
+
+
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
     from stages.mesh.errors import StageFailedError
 
