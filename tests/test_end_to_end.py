@@ -44,6 +44,21 @@ def test_builtin_model_meshes_and_second_run_is_all_cache(tmp_path, capsys):
     assert f"{n}/{n} stages from cache" in " ".join(err.split())
 
 
+def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_path):
+    """The built-in model's polycube mesh (min SJ about 0.97) against a floor of 0.995: the grid mesher
+    meshes it instead, and the summary says why; with the floor at 0 the polycube mesh comes back."""
+    _require_full_pipeline()
+    out = tmp_path / "default"
+    assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0.995"]) == 0
+    s = _summary(out)
+    assert s["fallback.stage"] == "postprocess" and s["fallback.type"] == "LowQualityError"
+    assert "below pipeline.min_polycube_sj = 0.995" in s["fallback.error"]
+    assert s["hex.inverted"] == 0 and s["gridmesh.n_hex"] > 0 and (out / "07_gridmesh").is_dir()
+    assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0"]) == 0
+    s = _summary(out)
+    assert "fallback.used" not in s and s["hex.min_scaled_jacobian"] > 0.9
+
+
 def _models():
     wanted = os.environ.get("HEXCUBE_E2E_MODELS", SMALL_SHARED_MODEL)
     return wanted
