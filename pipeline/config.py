@@ -53,7 +53,7 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     min_polycube_sj : float
         A polycube mesh whose minimum scaled Jacobian after postprocess is below this counts as a
         failure of the polycube route: with ``fallback = 'grid'`` the grid mesher meshes the model
-        instead (0: any polycube mesh is kept). The grid mesh is not held to it.
+        instead (0, or ``fallback = 'none'``: any polycube mesh is kept). The grid mesh is not held to it.
     """
 
 
