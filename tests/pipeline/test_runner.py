@@ -337,6 +337,9 @@ def test_a_polycube_mesh_below_the_quality_floor_is_meshed_by_the_grid_mesher(to
     kept = _run(src, out, ["b.offset=-1.0", "pipeline.min_polycube_sj=0"])
     assert [r.name for r in kept.rows] == ["input", "a", "b", "c"] and statuses(kept)["c"] == "computed"
     assert "fallback.used" not in json.loads((out / "summary.json").read_text())
+    # nor does the floor apply without the grid fallback
+    alone = _run(src, out, overrides + ["pipeline.fallback=none"])
+    assert [r.name for r in alone.rows] == ["input", "a", "b", "c"]
 
 
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
