@@ -205,20 +205,20 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
 
     refinements_left = config["pipeline"]["grid_refinements"]
 
-    def too_poor(stage_name, row, folder, key):
-        """For a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh's
-        :data:`registry.QUALITY_METRIC` is below ``pipeline.min_polycube_sj``: the failure, remembered for
-        its cache key and set as the run's fallback reason (the grid mesher then takes over); else None."""
+    def too_poor(stage_name, row, folder, key) -> bool:
+        """Whether ``row`` is a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh's
+        :data:`registry.QUALITY_METRIC` is below ``pipeline.min_polycube_sj``; if so, the failure is
+        remembered for its cache key and set as the run's fallback reason (the grid mesher then takes over)."""
         nonlocal fallback
         value = row.metrics.get(registry.QUALITY_METRIC)
         floor = config["pipeline"]["min_polycube_sj"]
         if stage_name not in registry.FALLBACK_AFTER or value is None or not _below_floor(value, floor):
-            return None
+            return False
         exc = LowQualityError(f"{stage_name}: the polycube mesh's {registry.QUALITY_METRIC} {value:.3g} is below "
                               f"pipeline.min_polycube_sj = {floor:g}")
         _remember_failure(folder, key, exc, row.wall_s, value=value)
         fallback = _fallback_info(stage_name, type(exc).__name__, str(exc))
-        return exc
+        return True
 
     def refine_grid(row, error):
         """A stage after the grid mesher failed on its mesh (``row``, recorded; ``error`` its message): the
@@ -268,7 +268,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
             row = StageRow(stage.name, "cached", float(reports.read_metrics(folder).get("wall_s", 0.0)),
                            folder, reports.read_metrics(folder))
-            if can_fall_back and too_poor(stage.name, row, folder, key) is not None:
+            if can_fall_back and too_poor(stage.name, row, folder, key):
                 stages_, index = fall_back(StageRow(stage.name, "failed", row.wall_s, folder)), 0
                 continue
             rows.append(row)
@@ -348,7 +348,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         digests.update({f"{stage.name}.{k}": d for k, d in out_digests.items()})
         status = "recomputed (corrupt)" if state == "corrupt" else "computed"
         row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
-        if can_fall_back and too_poor(stage.name, row, folder, key) is not None:
+        if can_fall_back and too_poor(stage.name, row, folder, key):
             stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
             continue
         rows.append(row)

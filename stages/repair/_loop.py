@@ -155,11 +155,7 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
         bad = list(out.infeasible_before) if untouched else infeasible_axes(Y, F, out.L, opt, out)
         out.rounds = rnd + 1
         if not bad:
-            out.infeasible_after = []
-            _tidy(Y, F, TT, invalidity, opt, out)
-            if opt.split_corners:
-                _split_corners(Y, F, TT, opt, out)
-            _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, []))
+            _finish(Y, F, TT, invalidity, opt, out, [])
             return out
         g = labeling_graph(Y, F, out.L, TT=TT)
         sig = (g.n_charts, g.n_boundaries, g.n_corners, invalidity(out.L), tuple(bad))
@@ -178,16 +174,21 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
             out.stopped_by_guard = True  # the steps of the last round did not lower the jumps needed
             break
         last_slack = slack if inserted else last_slack
-    # the last round's steps may have made every axis feasible (its corners are then split as above),
-    # and they may touch opposite charts
-    axes = infeasible_axes(Y, F, out.L, opt, out)
+    # the last round's steps may have made every axis feasible, and they may touch opposite charts
+    _finish(Y, F, TT, invalidity, opt, out, infeasible_axes(Y, F, out.L, opt, out))
+    return out
+
+
+def _finish(Y, F, TT, invalidity, opt: Options, out: Outcome, axes):
+    """The end of the loop, with ``axes`` still infeasible: when none is, the last cleanup
+    (:func:`_tidy`) and the corner splits; then the coplanar cuts (:func:`_cut_coplanar`). Sets
+    ``out.infeasible_after``."""
     if not axes:
         _tidy(Y, F, TT, invalidity, opt, out)
-    if not axes and opt.split_corners:
-        _split_corners(Y, F, TT, opt, out)
+        if opt.split_corners:
+            _split_corners(Y, F, TT, opt, out)
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
-    out.infeasible_after = axes if cut_axes is None else cut_axes
-    return out
+    out.infeasible_after = list(axes) if cut_axes is None else cut_axes
 
 
 def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
