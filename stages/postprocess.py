@@ -3,7 +3,8 @@
 0. Folds at the surface: when hexes stay inverted with the boundary fixed, the boundary points near
    them slide along the input surface (short tangent-plane slides, each projected back onto the input;
    stages/fold_release.py): the map folds there and no interior move undoes it. Before padding.
-1. Padding: one pillow layer under the boundary (stages/mesh/hexmesh.pillow, mitred inward offset).
+1. Padding: one pillow layer under the boundary, or under its smooth patches that need it (selective;
+   stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset).
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
    is kept only if it has no more inverted hexes and a min scaled Jacobian at least as high.
@@ -42,7 +43,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 22
+VERSION = 23
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,8 @@ class HexQuality:
 class PostprocessMetrics:
     hex: HexQuality
     padding_hexes: int
-    padding_applied: bool       # with padding="auto": the padded mesh had the better quality
+    padding_applied: bool       # with padding="auto": a padded mesh had the better quality
+    padding_layer: str          # "none", "full" or "selective" (under the smooth patches only)
     smoothing_iterations_done: int
     untangled: bool             # the untangler's result was kept
     slid_points: int            # boundary points released to slide in their tangent planes (0: not needed)
@@ -86,7 +88,7 @@ def postprocess(
     X,
     F,
     *,
-    padding: Literal["auto", "on", "off"] = "auto",
+    padding: Literal["auto", "on", "off", "selective"] = "auto",
     padding_offset: float = 0.3,
     smoothing: bool = True,
     smoothing_iterations: int = 10,
@@ -117,11 +119,16 @@ def postprocess(
         Input tet vertices (only those referenced by F are used).
     F : (nF, 3) int32
         Input boundary surface, outward.
-    padding : {'auto', 'on', 'off'}
-        One pillow layer under the boundary: 'on' always, 'off' never, 'auto' finishes the mesh both
-        ways and keeps the better (:func:`_better`: the higher min scaled Jacobian, unless the two are
-        within ``MIN_SJ_TIE``, then the higher mean), because padding helps
-        where polycube edges land on smooth surface regions and costs quality on axis-aligned parts.
+    padding : {'auto', 'on', 'off', 'selective'}
+        One pillow layer under the boundary: 'on' always, 'off' never, 'selective' under the smooth
+        patches that need it only (:func:`stages.mesh.hexmesh.padding_selection`), 'auto' finishes the
+        mesh each of these ways (selective only when it differs from both others) and keeps the best
+        (:func:`_better`: the higher min scaled Jacobian, unless two are within ``MIN_SJ_TIE``, then the
+        higher mean), because padding helps where polycube edges land on smooth surface regions and
+        costs quality on axis-aligned parts. Selective padding (Cherchi et al. 2019) splits the boundary
+        along its convex sharp edges and pads the patches where a hex has two nearly coplanar boundary
+        faces; a concave sharp edge does not split, since a layer ending there squeezes the hexes in
+        the corner (hexme_i11o_s1: min SJ 0.080 when it did).
     padding_offset : float
         Inward offset of the old boundary, relative to its local mean edge length.
     smoothing : bool
@@ -160,13 +167,15 @@ def postprocess(
         above 0.2; i11o 0.215 instead of 0.298). Freeing the poor hexes' corners too: hexme_i25o 0.269 ->
         0.308, i01o 0.229 -> 0.301 (Hausdorff 1.89 -> 1.96 % and 1.37 -> 1.36 %).
     polish_target : float
-        After the padding choice, the kept mesh's hexes below this scaled Jacobian have their points
+        Before the padding choice, every candidate's hexes below this scaled Jacobian have their points
         optimised by one more search that scores a point by the mean of its hexes as much as by their
         minimum (:data:`POLISH_MEAN_WEIGHT`), at most :data:`POLISH_SWEEPS` sweeps, with the Hausdorff
         guard; it never lowers the minimum (a move may not lower the worst hex around its point). The
         feature points of hexes still below ``optimize_target`` may leave their curve or corner, as in the
-        released search. 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
-        a search costs about as much as finishing a candidate. Postprocess on the bench's raw meshes, mean
+        released search. 0, or at most ``optimize_target``, disables it. Every candidate is polished
+        before the choice, although a search costs about as much as finishing one: the polish changes
+        the order (hexme_i03o_m3 unpadded 0.398 / 0.875 polished against selective 0.458 / 0.860; compared
+        before the polish, the unpadded mesh won). Postprocess on the bench's raw meshes, mean
         SJ: hexme_i03o 0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797,
         cinolib_torus 0.832 -> 0.864 (and its minimum 0.511 -> 0.719). Releasing the feature points of
         hexes below 0.5 raised the minimum further: i01o 0.301 -> 0.352, i25o 0.308 -> 0.400, i11o 0.298
@@ -204,8 +213,8 @@ def postprocess(
     H = checks.as_simplices(H, 8, len(P), name="H")
     X = checks.as_points(X, name="X")
     F = checks.as_simplices(F, 3, len(X), name="F")
-    if padding not in ("auto", "on", "off"):
-        raise ValueError(f"padding must be one of {{'auto', 'on', 'off'}}, got {padding!r}.")
+    if padding not in ("auto", "on", "off", "selective"):
+        raise ValueError(f"padding must be one of {{'auto', 'on', 'off', 'selective'}}, got {padding!r}.")
     sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
     n_slid = 0
     released = bool(untangle and slide_rings > 0 and sj_in <= 0)
@@ -222,20 +231,25 @@ def postprocess(
                    release_features_below=release_features_below,
                    project=project, cos_feat=cos_feat, projector=projector)
     candidates = []
-    if padding in ("auto", "off"):
+    selective = padding in ("auto", "selective") and len(H) > 0
+    chosen = hexmesh.padding_selection(P, H, cos_feat) if selective else np.zeros(0, dtype=bool)
+    if padding in ("auto", "off") or (padding == "selective" and not chosen.any()):
         unpadded = _finish(P, H, X, F, 0, **dict(options, untangle=untangle and not released))
         unpadded["untangled"] |= released
-        candidates.append(unpadded)
+        candidates.append(dict(unpadded, layer="none"))
     if padding in ("auto", "on"):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
-        candidates.append(_finish(Pp, Hp, X, F, n_pad, **options))
+        candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full"))
+    if chosen.any() and (padding == "selective" or not chosen.all()):
+        Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset, quads=chosen)
+        candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full" if chosen.all() else "selective"))
+    if optimize and optimize_sweeps > 0 and polish_target > optimize_target:
+        candidates = [_polish(c, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
+                              projector) if len(c["H"]) else c for c in candidates]
     best = candidates[0]
     for other in candidates[1:]:
         if _better(other["quality"], best["quality"]):
             best = other
-    if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
-        best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
-                       projector)
     q = best["quality"]
     if len(best["Q"]):
         q = replace(q, distance_p99_rel=distance_quantile_rel(best["P"], quads_to_triangles(best["Q"]), X, F))
@@ -250,6 +264,7 @@ def postprocess(
         hex=q,
         padding_hexes=int(best["n_pad"]),
         padding_applied=best["n_pad"] > 0,
+        padding_layer=best["layer"],
         smoothing_iterations_done=int(best["done"]),
         untangled=bool(best["untangled"]),
         slid_points=int(n_slid),
@@ -364,15 +379,7 @@ def _classify_boundary(P, Q, projector, cos_feat):
     midpoint lies on an input feature edge (within a quarter of its length).
     """
     nP = len(P)
-    e = Q[:, hexmesh.QUAD_EDGES].reshape(-1, 2)
-    q = np.repeat(np.arange(len(Q)), 4)
-    key = np.sort(e, axis=1)
-    uE, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    two = cnt[inv] == 2  # edges of a manifold quad surface (non-manifold ones are never features)
-    order = np.argsort(inv[two], kind="stable")
-    pair_q = q[two][order].reshape(-1, 2)
-    uE = uE[inv[two][order].reshape(-1, 2)[:, 0]]
+    uE, pair_q = hexmesh.quad_edge_pairs(Q)  # non-manifold edges are never features
     n = hexmesh.quad_normals(P, Q)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     sharp = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) < cos_feat

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .union_find import classes
 from .hex_quality import HEX_EDGES, HEX_FACES, hex_edges, scaled_jacobian, vertex_min_jacobian
 
 
@@ -20,6 +21,44 @@ def boundary_quads(H):
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     once = np.flatnonzero(counts[inverse.ravel()] == 1)
     return faces[once].astype(np.int32), (once // 6).astype(np.int32)
+
+
+def quad_edge_pairs(Q):
+    """Edges of a quad surface that two quads share: (k, 2) point pairs (sorted) and (k, 2) their quads.
+    Non-manifold edges (more than two quads) are left out."""
+    e = Q[:, QUAD_EDGES].reshape(-1, 2)
+    q = np.repeat(np.arange(len(Q)), 4)
+    key = np.sort(e, axis=1)
+    uE, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    two = cnt[inv] == 2
+    order = np.argsort(inv[two], kind="stable")
+    pair_q = q[two][order].reshape(-1, 2)
+    return uE[inv[two][order].reshape(-1, 2)[:, 0]], pair_q
+
+
+def padding_selection(P, H, cos_feat):
+    """(nQ,) bool over :func:`boundary_quads`: the smooth patches of the boundary worth a padding layer.
+
+    The boundary splits into patches along its convex sharp edges (quad normals further apart than the
+    feature angle ``cos_feat``, the neighbour quad below the quad's plane). A patch is selected when one
+    of its hexes has two boundary quads nearly coplanar (an edge of the polycube landed on a smooth part
+    of the surface: a hex corner of about 180 degrees that only a layer under the surface opens); the
+    other patches (the flat faces of a CAD part) are better unpadded, since a layer costs them the right
+    angles of their hexes along the edges. At a convex edge the layer ends cleanly, its side faces in
+    the unpadded face (:func:`pillow`); at a concave one it would squeeze the hexes in the corner, so
+    concave edges join their two patches.
+    """
+    Q, qhex = boundary_quads(H)
+    _, pair_q = quad_edge_pairs(Q)
+    n = quad_normals(P, Q)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    smooth = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) >= cos_feat
+    c = P[Q].mean(axis=1)
+    concave = np.einsum("ij,ij->i", n[pair_q[:, 0]], c[pair_q[:, 1]] - c[pair_q[:, 0]]) > 0
+    _, patch = classes(len(Q), pair_q[smooth | concave])
+    flat = smooth & (qhex[pair_q[:, 0]] == qhex[pair_q[:, 1]])
+    return np.isin(patch, patch[pair_q[flat, 0]])
 
 
 def edge_graph(cells, pairs, n):
@@ -49,13 +88,16 @@ def point_normals(P, Q, n):
     return N / np.where(ln > 0, ln, 1.0)
 
 
-def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
-    """Add one layer of hexes under the boundary (algorithm.md §2.6.1).
+def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6, quads=None):
+    """Add one layer of hexes under the boundary, or under the boundary quads ``quads`` selects (algorithm.md §2.6.1).
 
     Every boundary point is duplicated; the copy stays on the surface and becomes the new boundary, the
     original is moved inward by ``offset`` x the mean length of its boundary edges, along the mitred
     inward direction v solving n_q . v = -delta for its quad normals (least squares, so box edges and
-    corners get a uniform layer). Points whose move would invert a hex have their offset halved, up to
+    corners get a uniform layer). With ``quads`` (a mask over :func:`boundary_quads`), only the selected
+    quads get a hex; a point on the border of the selection moves along the unselected quads around it
+    (n_q . v = 0 for those), so that where the border runs along a sharp edge the new hexes' side faces
+    lie in the unselected surface (selective padding, Cherchi et al. 2019). Points whose move would invert a hex have their offset halved, up to
     ``max_halvings`` times; where that is not enough, a point with one hex edge into the interior moves
     along that edge instead (again halving), and the rest keep their smallest offset (a thin layer that
     the untangler must repair; a point left in place would give a flat hex there). The kitten's
@@ -69,13 +111,14 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     H = np.asarray(H, dtype=np.int32)
     Q, _ = boundary_quads(H)
     nP = len(P)
-    bpts = np.unique(Q.ravel())
+    padded = np.ones(len(Q), dtype=bool) if quads is None else np.asarray(quads, dtype=bool)
+    bpts = np.unique(Q[padded].ravel())
     copy_of = np.full(nP, -1, dtype=np.int64)
     copy_of[bpts] = nP + np.arange(len(bpts))
     P2 = np.vstack([P, P[bpts]])
     # new hex: bottom = inner (original) quad, top = its copy; the outward quad orders the bottom so
     # that (p1-p0) x (p3-p0) points to the top, which is the positive VTK orientation
-    H_new = np.hstack([Q, copy_of[Q]]).astype(np.int32)
+    H_new = np.hstack([Q[padded], copy_of[Q[padded]]]).astype(np.int32)
     H2 = np.vstack([H, H_new])
 
     # mitred inward offset of the originals
@@ -86,7 +129,7 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     b = np.zeros((nP, 3))
     for k in range(4):
         np.add.at(M, Q[:, k], area[:, None, None] * nq[:, :, None] * nq[:, None, :])
-        np.add.at(b, Q[:, k], -area[:, None] * nq)
+        np.add.at(b, Q[padded, k], -area[padded, None] * nq[padded])
     elen = np.linalg.norm(P[Q[:, QUAD_EDGES[:, 1]]] - P[Q[:, QUAD_EDGES[:, 0]]], axis=2)  # (nQ, 4)
     lsum = np.zeros(nP)
     lcnt = np.zeros(nP)
@@ -107,7 +150,7 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     # positive for any fraction of the edge and puts the new hexes' corners at it on the right side
     for retry in (False, True):
         if retry:
-            inward = _inward_edge_steps(P, H, bpts, offset)
+            inward = _inward_edge_steps(P, H, bpts, np.unique(Q), offset)
             swap = bad & ~np.isnan(inward[:, 0])
             if not swap.any():
                 break
@@ -127,12 +170,12 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6):
     return trial, H2, len(H_new)
 
 
-def _inward_edge_steps(P, H, bpts, fraction):
+def _inward_edge_steps(P, H, bpts, surface, fraction):
     """(len(bpts), 3) ``fraction`` of the one hex edge from each boundary point to an interior point (NaN
-    where a point has none or several: on box edges and corners of the mesh)."""
+    where a point has none or several: on box edges and corners of the mesh); ``surface``: every boundary point."""
     E = hex_edges(H)
     on = np.zeros(len(P), dtype=bool)
-    on[bpts] = True
+    on[surface] = True
     E = E[on[E[:, 0]] != on[E[:, 1]]]
     outer = np.where(on[E[:, 0]], E[:, 0], E[:, 1])
     inner = np.where(on[E[:, 0]], E[:, 1], E[:, 0])

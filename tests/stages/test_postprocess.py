@@ -147,9 +147,58 @@ def test_pillow_offsets_a_crumpled_point_along_its_inward_edge(monkeypatch):
     assert scaled_jacobian(P, H).min() > 0.04
     P2, H2, _ = hexmesh.pillow(P, H)
     assert (scaled_jacobian(P2, H2) > 0).all()
-    monkeypatch.setattr(hexmesh, "_inward_edge_steps", lambda P, H, bpts, f: np.full((len(bpts), 3), np.nan))
+    monkeypatch.setattr(hexmesh, "_inward_edge_steps", lambda P, H, bpts, on, f: np.full((len(bpts), 3), np.nan))
     P3, H3, _ = hexmesh.pillow(P, H)  # the mitre alone
     assert (scaled_jacobian(P3, H3) <= 0).sum() == 1
+
+
+def arched(X):
+    """Smooth bijective warp of the box [0, 1] x [0, 1] x [0, 0.5] whose cross-section (y, z) becomes a
+    half disc (the elliptical square-to-disc map): top and sides one smooth arch, with the polycube edges
+    between them on it; the bottom and the two ends stay flat and meet the arch at 90 degrees."""
+    u, v = 2.0 * X[:, 1] - 1.0, 2.0 * X[:, 2]
+    return np.column_stack([X[:, 0], 0.5 + 0.5 * u * np.sqrt(1 - v**2 / 2), 0.5 * v * np.sqrt(1 - u**2 / 2)])
+
+
+@pytest.fixture(scope="module")
+def arch():
+    return hexes_of(*shapes.box((1.0, 1.0, 0.5), edge=0.0625), 1 / 8, warp=arched)
+
+
+def test_padding_selection_is_the_smooth_patch_with_polycube_edges_on_it(arch):
+    m, X, F = arch
+    Q, _ = hexmesh.boundary_quads(m.H)
+    c = m.P[Q].mean(axis=1)
+    chosen = hexmesh.padding_selection(m.P, m.H, np.cos(np.radians(35.0)))
+    on_arch = (c[:, 2] > 1e-9) & (c[:, 0] > 1e-9) & (c[:, 0] < 1 - 1e-9)
+    assert np.array_equal(chosen, on_arch)
+    box = hexes_of(*shapes.box((1.0, 0.6, 0.4), edge=0.1), 0.2)[0]
+    assert not hexmesh.padding_selection(box.P, box.H, np.cos(np.radians(35.0))).any()  # nothing to mend
+
+
+def test_pillow_of_one_box_face_keeps_the_box_exact():
+    """Only the top face padded: the points on its rim move down the side faces, so the new hexes and the
+    shortened ones under them keep right angles and the boundary stays the box."""
+    m, X, F = hexes_of(*shapes.box((1.0, 0.6, 0.4), edge=0.1), 0.2)
+    Q, _ = hexmesh.boundary_quads(m.H)
+    top = m.P[Q][:, :, 2].min(axis=1) > 0.4 - 1e-9
+    P2, H2, n = hexmesh.pillow(m.P, m.H, offset=0.3, quads=top)
+    assert n == top.sum() == 15 and len(H2) == len(m.H) + n
+    assert np.allclose(scaled_jacobian(P2, H2), 1.0)
+    assert np.allclose(P2.min(axis=0), 0.0) and np.allclose(P2.max(axis=0), (1.0, 0.6, 0.4))
+
+
+def test_selective_padding_beats_full_padding_on_the_arch(arch):
+    """Padding mends the hexes at the polycube edges on the arch (two boundary faces at about 180
+    degrees); the full layer also cuts the right angles of the flat bottom and ends, the selective one
+    keeps them."""
+    m, X, F = arch
+    q = {pad: postprocess(m.P, m.H, X, F, padding=pad).metrics.hex for pad in ("off", "on", "selective", "auto")}
+    assert all(v.inverted == 0 for v in q.values())
+    # measured min / mean: off 0.224 / 0.872, on 0.215 / 0.852, selective 0.430 / 0.893
+    assert q["selective"].min_scaled_jacobian > max(q["off"].min_scaled_jacobian, q["on"].min_scaled_jacobian) + 0.1
+    assert q["selective"].mean_scaled_jacobian > q["on"].mean_scaled_jacobian + 0.02
+    assert q["auto"] == q["selective"]
 
 
 def test_inputs_are_not_mutated(curved):
