@@ -43,7 +43,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 23
+VERSION = 24
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,8 @@ def postprocess(
     padding : {'auto', 'on', 'off', 'selective'}
         One pillow layer under the boundary: 'on' always, 'off' never, 'selective' under the smooth
         patches that need it only (:func:`stages.mesh.hexmesh.padding_selection`), 'auto' finishes the
-        mesh each of these ways (selective only when it differs from both others) and keeps the best
+        mesh each of these ways (selective only when it covers some but at most
+        :data:`SELECTIVE_MAX_SHARE` of the boundary) and keeps the best
         (:func:`_better`: the higher min scaled Jacobian, unless two are within ``MIN_SJ_TIE``, then the
         higher mean), because padding helps where polycube edges land on smooth surface regions and
         costs quality on axis-aligned parts. Selective padding (Cherchi et al. 2019) splits the boundary
@@ -240,7 +241,7 @@ def postprocess(
     if padding in ("auto", "on"):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
         candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full"))
-    if chosen.any() and (padding == "selective" or not chosen.all()):
+    if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset, quads=chosen)
         candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full" if chosen.all() else "selective"))
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target:
@@ -283,6 +284,13 @@ def postprocess(
 #: the tie-break instead was tried and is noise where it is small (hexme_i11o_s1: 1 against 2 hexes
 #: picked the padded mesh, mean 0.751 against 0.840)
 MIN_SJ_TIE = 0.02
+
+
+#: with padding="auto", a selection covering more of the boundary quads than this is no third candidate:
+#: it is the full layer but for a few quads, whose rims cost more than they give (raw meshes of the bench:
+#: the kitten's 1 940 of 1 950 quads gave min SJ -0.52, the bunny's 2 385 of 2 388 -0.014, at 33 s and 52 s
+#: of postprocess; hexme_n10o's 88 % won)
+SELECTIVE_MAX_SHARE = 0.9
 
 
 #: sweeps of the polish at most: its gain comes in the first ones (postprocess on the bench's raw meshes:
