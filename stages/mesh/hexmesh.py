@@ -97,11 +97,12 @@ def pillow(P, H, *, offset: float = 0.3, max_halvings: int = 6, quads=None):
     corners get a uniform layer). With ``quads`` (a mask over :func:`boundary_quads`), only the selected
     quads get a hex; a point on the border of the selection moves along the unselected quads around it
     (n_q . v = 0 for those), so that where the border runs along a sharp edge the new hexes' side faces
-    lie in the unselected surface (selective padding, Cherchi et al. 2019). Points whose move would invert a hex have their offset halved, up to
-    ``max_halvings`` times; where that is not enough, a point with one hex edge into the interior moves
-    along that edge instead (again halving), and the rest keep their smallest offset (a thin layer that
-    the untangler must repair; a point left in place would give a flat hex there). The kitten's
-    fold-released 10 k-hex mesh: 33 inverted layer hexes instead of 260.
+    lie in the unselected surface (selective padding, Cherchi et al. 2019). Points whose move would
+    invert a hex have their offset halved, up to ``max_halvings`` times; where that is not enough, a
+    point with one hex edge into the interior moves along that edge instead (again halving), and the
+    rest keep their smallest offset (a thin layer that the untangler must repair; a point left in place
+    would give a flat hex there). The kitten's fold-released 10 k-hex mesh: 33 inverted layer hexes
+    instead of 260.
 
     Returns
     -------

@@ -172,8 +172,14 @@ def test_padding_selection_is_the_smooth_patch_with_polycube_edges_on_it(arch):
     chosen = hexmesh.padding_selection(m.P, m.H, np.cos(np.radians(35.0)))
     on_arch = (c[:, 2] > 1e-9) & (c[:, 0] > 1e-9) & (c[:, 0] < 1 - 1e-9)
     assert np.array_equal(chosen, on_arch)
-    box = hexes_of(*shapes.box((1.0, 0.6, 0.4), edge=0.1), 0.2)[0]
-    assert not hexmesh.padding_selection(box.P, box.H, np.cos(np.radians(35.0))).any()  # nothing to mend
+
+
+def test_selective_padding_of_a_box_is_no_padding(box):
+    m, X, F = box
+    assert not hexmesh.padding_selection(m.P, m.H, np.cos(np.radians(35.0))).any()  # nothing to mend
+    p = postprocess(m.P, m.H, X, F, padding="selective")
+    assert p.metrics.padding_layer == "none" and p.metrics.padding_hexes == 0
+    assert np.allclose(p.sj, 1.0)
 
 
 def test_pillow_of_one_box_face_keeps_the_box_exact():
