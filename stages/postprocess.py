@@ -43,7 +43,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 24
+VERSION = 25
 
 
 @dataclass(frozen=True)
@@ -168,15 +168,16 @@ def postprocess(
         above 0.2; i11o 0.215 instead of 0.298). Freeing the poor hexes' corners too: hexme_i25o 0.269 ->
         0.308, i01o 0.229 -> 0.301 (Hausdorff 1.89 -> 1.96 % and 1.37 -> 1.36 %).
     polish_target : float
-        Before the padding choice, every candidate's hexes below this scaled Jacobian have their points
+        After the padding choice, the kept mesh's hexes below this scaled Jacobian have their points
         optimised by one more search that scores a point by the mean of its hexes as much as by their
         minimum (:data:`POLISH_MEAN_WEIGHT`), at most :data:`POLISH_SWEEPS` sweeps, with the Hausdorff
         guard; it never lowers the minimum (a move may not lower the worst hex around its point). The
         feature points of hexes still below ``optimize_target`` may leave their curve or corner, as in the
-        released search. 0, or at most ``optimize_target``, disables it. Every candidate is polished
-        before the choice, although a search costs about as much as finishing one: the polish changes
-        the order (hexme_i03o_m3 unpadded 0.398 / 0.875 polished against selective 0.458 / 0.860; compared
-        before the polish, the unpadded mesh won). Postprocess on the bench's raw meshes, mean
+        released search. 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
+        a search costs about as much as finishing a candidate. Polishing every candidate before the
+        choice changed it on two bench models, each trading mean for minimum (hexme_i03o_m3 0.398 / 0.875
+        -> 0.458 / 0.860, cinolib_cube_minus_sphere 0.542 / 0.990 -> 0.570 / 0.966), and took the kitten at
+        10 k hexes from 2:48 to 3:02. Postprocess on the bench's raw meshes, mean
         SJ: hexme_i03o 0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797,
         cinolib_torus 0.832 -> 0.864 (and its minimum 0.511 -> 0.719). Releasing the feature points of
         hexes below 0.5 raised the minimum further: i01o 0.301 -> 0.352, i25o 0.308 -> 0.400, i11o 0.298
@@ -244,13 +245,13 @@ def postprocess(
     if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
         Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset, quads=chosen)
         candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full" if chosen.all() else "selective"))
-    if optimize and optimize_sweeps > 0 and polish_target > optimize_target:
-        candidates = [_polish(c, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
-                              projector) if len(c["H"]) else c for c in candidates]
     best = candidates[0]
     for other in candidates[1:]:
         if _better(other["quality"], best["quality"]):
             best = other
+    if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
+        best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
+                       projector)
     q = best["quality"]
     if len(best["Q"]):
         q = replace(q, distance_p99_rel=distance_quantile_rel(best["P"], quads_to_triangles(best["Q"]), X, F))
