@@ -34,6 +34,15 @@ def write_json(path, obj):
     write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
 
 
+def read_json(path) -> dict | None:
+    """The JSON object in ``path``, or None when the file is missing, unreadable or holds no object."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()

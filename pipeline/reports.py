@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import read_json
+
 
 def _scalar(v):
     if isinstance(v, np.generic):
@@ -58,11 +60,8 @@ def read_tet_refinement(out) -> dict:
 
 def _summary_entries(out, marker, prefix) -> dict:
     """The entries of ``summary.json`` whose keys start with ``prefix``, if it has the key ``marker``."""
-    try:
-        data = json.loads((Path(out) / "summary.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    if not isinstance(data, dict) or marker not in data:
+    data = read_json(Path(out) / "summary.json")
+    if data is None or marker not in data:
         return {}
     return {k: v for k, v in data.items() if k.startswith(prefix)}
 

@@ -12,7 +12,7 @@ import numpy as np
 from . import cache, io, registry, report, reports
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
-from .files import write_json, write_obj
+from .files import read_json, write_json, write_obj
 
 INPUT_VERSION = 1
 
@@ -383,26 +383,16 @@ def _remember_failure(folder, key, exc, wall, **extra):
 
 def _known_failure(folder, key):
     """The recorded failure of the stage for ``key`` (see :func:`_remember_failure`), or None."""
-    import json
-
-    try:
-        data = json.loads(_failure_file(folder).read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) and data.get("key") == key else None
+    data = read_json(_failure_file(folder))
+    return data if data is not None and data.get("key") == key else None
 
 
 def _tet_refinement(out, input_key, base_params, allowed):
     """The remembered tet refinement of run folder ``out`` (:data:`TET_REFINEMENT_FILE`) when it was made
     for this input (its stage key) and these tetrahedralize parameters, in at most ``allowed``
     refinements, else None."""
-    import json
-
-    try:
-        memo = json.loads((Path(out) / TET_REFINEMENT_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-    ok = (isinstance(memo, dict) and memo.get("input_key") == input_key and memo.get("base") == base_params
+    memo = read_json(Path(out) / TET_REFINEMENT_FILE)
+    ok = (memo is not None and memo.get("input_key") == input_key and memo.get("base") == base_params
           and memo.get("pipeline.tet_refinements", 0) <= allowed)
     return memo if ok and isinstance(memo.get("params"), dict) else None
 
