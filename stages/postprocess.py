@@ -232,19 +232,19 @@ def postprocess(
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
                    release_features_below=release_features_below,
                    project=project, cos_feat=cos_feat, projector=projector)
-    candidates = []
+    jobs = []  # (layer, P, H, padding hexes, options) of every candidate
     selective = padding in ("auto", "selective") and len(H) > 0
     chosen = hexmesh.padding_selection(P, H, cos_feat) if selective else np.zeros(0, dtype=bool)
     if padding in ("auto", "off") or (padding == "selective" and not chosen.any()):
-        unpadded = _finish(P, H, X, F, 0, **dict(options, untangle=untangle and not released))
-        unpadded["untangled"] |= released
-        candidates.append(dict(unpadded, layer="none"))
+        jobs.append(("none", P, H, 0, dict(options, untangle=untangle and not released)))
     if padding in ("auto", "on"):
-        Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset)
-        candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full"))
+        jobs.append(("full", *hexmesh.pillow(P, H, offset=padding_offset), options))
     if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
-        Pp, Hp, n_pad = hexmesh.pillow(P, H, offset=padding_offset, quads=chosen)
-        candidates.append(dict(_finish(Pp, Hp, X, F, n_pad, **options), layer="full" if chosen.all() else "selective"))
+        jobs.append(("full" if chosen.all() else "selective",
+                     *hexmesh.pillow(P, H, offset=padding_offset, quads=chosen), options))
+    candidates = _finish_all(jobs, X, F, feat_E)
+    if jobs[0][0] == "none":
+        candidates[0]["untangled"] |= released
     best = candidates[0]
     for other in candidates[1:]:
         if _better(other["quality"], best["quality"]):
@@ -314,6 +314,41 @@ def _better(a: HexQuality, b: HexQuality) -> bool:
     if abs(a.min_scaled_jacobian - b.min_scaled_jacobian) > MIN_SJ_TIE:
         return a.min_scaled_jacobian > b.min_scaled_jacobian
     return a.mean_scaled_jacobian > b.mean_scaled_jacobian
+
+
+#: the padding candidates are finished in parallel processes, one each, when the raw mesh has at least this
+#: many hexes (a worker takes about a second to start and import), the machine has two or more cores and
+#: this process may start children: not in a dask worker (a daemon), where the bench already runs one model
+#: per core. n05o's raw mesh (7 423 hexes): 34 s serial, of which its three candidates take 8 + 9 + 6 s
+PARALLEL_MIN_HEXES = 2000
+
+
+def _finish_all(jobs, X, F, feature_edges):
+    """Each job ``(layer, P, H, n_pad, options)`` finished by :func:`_finish` (in parallel processes when
+    :data:`PARALLEL_MIN_HEXES` and the machine allow); returns their result dicts with ``layer`` set, in
+    order. The processes compute exactly what the serial loop does."""
+    import multiprocessing
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    serial = (len(jobs) < 2 or min(len(job[2]) for job in jobs) < PARALLEL_MIN_HEXES or cores < 2
+              or multiprocessing.current_process().daemon)
+    if not serial:
+        from concurrent.futures import ProcessPoolExecutor
+
+        # the projector's AABB trees do not pickle: each worker builds its own from (X, F, feature_edges)
+        with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_finish_in_worker, P, H, X, F, n_pad, feature_edges,
+                                   {k: v for k, v in opts.items() if k != "projector"})
+                       for _, P, H, n_pad, opts in jobs]
+            done = [f.result() for f in futures]
+    else:
+        done = [_finish(P, H, X, F, n_pad, **opts) for _, P, H, n_pad, opts in jobs]
+    return [dict(result, layer=job[0]) for job, result in zip(jobs, done)]
+
+
+def _finish_in_worker(P, H, X, F, n_pad, feature_edges, options):
+    return _finish(P, H, X, F, n_pad, projector=SurfaceProjector(X, F, feature_edges), **options)
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
@@ -389,8 +424,7 @@ def _classify_boundary(P, Q, projector, cos_feat):
     """
     nP = len(P)
     uE, pair_q = hexmesh.quad_edge_pairs(Q)  # non-manifold edges are never features
-    n = hexmesh.quad_normals(P, Q)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    n = hexmesh.unit_quad_normals(P, Q)
     sharp = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) < cos_feat
     kind = np.zeros(nP, dtype=np.int8)
     if not len(projector.E) or not sharp.any():

@@ -38,6 +38,20 @@ def hex_edges(H):
     return np.unique(np.sort(np.asarray(H)[:, HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
 
 
+def _corner_edges():
+    """(8, 3) the HEX_EDGES id of each corner's three edges (in CORNER_NEIGHBOURS order) and (8,) the
+    sign that turns the determinant of those edges as stored (first point to second) into the corner's."""
+    edge_id = {}
+    for i, (a, b) in enumerate(HEX_EDGES.tolist()):
+        edge_id[a, b], edge_id[b, a] = (i, 1.0), (i, -1.0)
+    pairs = [[edge_id[c, int(n)] for n in CORNER_NEIGHBOURS[c]] for c in range(8)]
+    return (np.array([[i for i, _ in row] for row in pairs]),
+            np.array([np.prod([sign for _, sign in row]) for row in pairs]))
+
+
+_CORNER_EDGE, _CORNER_SIGN = _corner_edges()
+
+
 def corner_jacobians(P, H):
     """(nH, 8) scaled Jacobian of every corner of every hex.
 
@@ -49,16 +63,26 @@ def corner_jacobians(P, H):
     Returns
     -------
     (nH, 8) float64 in [-1, 1]; a corner with a zero-length edge gets -1 (degenerate counts as inverted).
+
+    Notes
+    -----
+    The 12 edges of a hex are normalised once and shared by the two corners at their ends (negating an
+    edge is exact, so every value is the one of normalising each corner's three edge vectors): the
+    min-SJ search calls this on small sets of hexes tens of thousands of times per mesh.
     """
     P = np.asarray(P, dtype=np.float64)
     H = np.asarray(H)
-    base = P[H]                                   # (nH, 8, 3)
-    e = P[H[:, CORNER_NEIGHBOURS]] - base[:, :, None, :]  # (nH, 8, 3 edges, 3)
-    n = np.linalg.norm(e, axis=3)
-    ok = (n > 0).all(axis=2)
-    e = e / np.where(n > 0, n, 1.0)[..., None]
-    det = np.einsum("hci,hci->hc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2]))
-    return np.where(ok, det, -1.0)
+    corners = P[H]                                                 # (nH, 8, 3)
+    e = corners[:, HEX_EDGES[:, 1]] - corners[:, HEX_EDGES[:, 0]]  # (nH, 12, 3)
+    n = np.sqrt(np.add.reduce(e * e, axis=2))
+    e /= np.where(n > 0, n, 1.0)[..., None]
+    a, b, c = (e[:, _CORNER_EDGE[:, k]] for k in range(3))        # (nH, 8, 3) each
+    b_x_c = np.empty_like(a)
+    b_x_c[..., 0] = b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1]
+    b_x_c[..., 1] = b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2]
+    b_x_c[..., 2] = b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]
+    det = np.einsum("hci,hci->hc", a, b_x_c) * _CORNER_SIGN
+    return np.where((n > 0)[:, _CORNER_EDGE].all(axis=2), det, -1.0)
 
 
 def scaled_jacobian(P, H):

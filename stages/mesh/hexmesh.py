@@ -51,8 +51,7 @@ def padding_selection(P, H, cos_feat):
     """
     Q, qhex = boundary_quads(H)
     _, pair_q = quad_edge_pairs(Q)
-    n = quad_normals(P, Q)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    n = unit_quad_normals(P, Q)
     smooth = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) >= cos_feat
     c = P[Q].mean(axis=1)
     concave = np.einsum("ij,ij->i", n[pair_q[:, 0]], c[pair_q[:, 1]] - c[pair_q[:, 0]]) > 0
@@ -76,6 +75,12 @@ def quad_normals(P, Q):
     """(nQ, 3) area vectors of quads (half the cross product of the diagonals)."""
     p = P[Q]
     return 0.5 * np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])
+
+
+def unit_quad_normals(P, Q):
+    """(nQ, 3) unit normals of quads (zero for a degenerate quad)."""
+    n = quad_normals(P, Q)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def point_normals(P, Q, n):
