@@ -4,7 +4,9 @@
    them slide along the input surface (short tangent-plane slides, each projected back onto the input;
    stages/fold_release.py): the map folds there and no interior move undoes it. Before padding.
 1. Padding: one pillow layer under the boundary, or under its smooth patches that need it (selective;
-   stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset).
+   stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset). Steps 2-4 finish every
+   candidate (no layer, full, selective), in parallel processes on a large mesh (PARALLEL_MIN_HEXES);
+   the best is kept and polished.
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
    is kept only if it has no more inverted hexes and a min scaled Jacobian at least as high.
