@@ -321,7 +321,8 @@ def _better(a: HexQuality, b: HexQuality) -> bool:
 #: the padding candidates are finished in parallel processes, one each, when the raw mesh has at least this
 #: many hexes (a worker takes about a second to start and import), the machine has two or more cores and
 #: this process may start children: not in a dask worker (a daemon), where the bench already runs one model
-#: per core. n05o's raw mesh (7 423 hexes): 34 s serial, of which its three candidates take 8 + 9 + 6 s
+#: per core. hexme_n05o's raw mesh (7 423 hexes): postprocess 33.2 s serial, 22.9 s in parallel; a pool
+#: that cannot start or loses a worker (OSError, BrokenProcessPool) leaves the serial loop to do the work
 PARALLEL_MIN_HEXES = 2000
 
 
@@ -335,16 +336,21 @@ def _finish_all(jobs, X, F, feature_edges):
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     serial = (len(jobs) < 2 or min(len(job[2]) for job in jobs) < PARALLEL_MIN_HEXES or cores < 2
               or multiprocessing.current_process().daemon)
+    done = None
     if not serial:
         from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
 
-        # the projector's AABB trees do not pickle: each worker builds its own from (X, F, feature_edges)
-        with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_finish_in_worker, P, H, X, F, n_pad, feature_edges,
-                                   {k: v for k, v in opts.items() if k != "projector"})
-                       for _, P, H, n_pad, opts in jobs]
-            done = [f.result() for f in futures]
-    else:
+        try:
+            # the projector's AABB trees do not pickle: each worker builds its own from (X, F, feature_edges)
+            with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(_finish_in_worker, P, H, X, F, n_pad, feature_edges,
+                                       {k: v for k, v in opts.items() if k != "projector"})
+                           for _, P, H, n_pad, opts in jobs]
+                done = [f.result() for f in futures]
+        except (OSError, BrokenProcessPool):
+            done = None
+    if done is None:
         done = [_finish(P, H, X, F, n_pad, **opts) for _, P, H, n_pad, opts in jobs]
     return [dict(result, layer=job[0]) for job, result in zip(jobs, done)]
 

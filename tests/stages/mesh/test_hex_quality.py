@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from stages.mesh import hex_quality as hq
+from stages.mesh.hex_quality import CORNER_NEIGHBOURS, HEX_CORNERS, corner_jacobians
 
 CUBE = hq.HEX_CORNERS.astype(np.float64)
 ONE = np.arange(8)[None]
@@ -101,3 +102,19 @@ def test_hex_edges_lists_each_shared_edge_once():
     E = hq.hex_edges(two)
     assert len(hq.hex_edges(two[:1])) == 12 and len(E) == 20
     assert (E[:, 0] < E[:, 1]).all() and len(np.unique(E, axis=0)) == len(E)
+
+
+def test_corner_jacobians_are_those_of_each_corners_own_normalised_edges():
+    """The shared-edge evaluation gives, bit for bit, det[e1, e2, e3] of every corner's three edge vectors
+    each normalised on its own (and -1 at a corner with a zero-length edge)."""
+    rng = np.random.default_rng(3)
+    P = np.vstack([HEX_CORNERS + rng.normal(scale=0.2, size=(8, 3)) for _ in range(200)])
+    H = np.arange(len(P)).reshape(-1, 8)
+    H[:5, 1] = H[:5, 0]  # a zero-length edge 0-1
+    e = P[H[:, CORNER_NEIGHBOURS]] - P[H][:, :, None, :]
+    n = np.linalg.norm(e, axis=3)
+    e = e / np.where(n > 0, n, 1.0)[..., None]
+    expected = np.where((n > 0).all(axis=2),
+                        np.einsum("hci,hci->hc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2])), -1.0)
+    assert np.array_equal(corner_jacobians(P, H), expected)
+    assert (corner_jacobians(P, H)[:5, [0, 1]] == -1.0).all()
