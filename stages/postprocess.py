@@ -349,7 +349,7 @@ def _finish_all(jobs, X, F, feature_edges):
                            for _, P, H, n_pad, opts in jobs]
                 done = [f.result() for f in futures]
         except (OSError, BrokenProcessPool):
-            done = None
+            pass  # done stays None: the serial loop below does the work
     if done is None:
         done = [_finish(P, H, X, F, n_pad, **opts) for _, P, H, n_pad, opts in jobs]
     return [dict(result, layer=job[0]) for job, result in zip(jobs, done)]

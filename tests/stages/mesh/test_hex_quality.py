@@ -116,5 +116,6 @@ def test_corner_jacobians_are_those_of_each_corners_own_normalised_edges():
     e = e / np.where(n > 0, n, 1.0)[..., None]
     expected = np.where((n > 0).all(axis=2),
                         np.einsum("hci,hci->hc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2])), -1.0)
-    assert np.array_equal(corner_jacobians(P, H), expected)
-    assert (corner_jacobians(P, H)[:5, [0, 1]] == -1.0).all()
+    got = corner_jacobians(P, H)
+    assert np.array_equal(got, expected)
+    assert (got[:5, [0, 1]] == -1.0).all()
