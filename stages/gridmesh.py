@@ -24,7 +24,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import mean_edge_length, tet_volumes
 
-VERSION = 1
+VERSION = 2
 
 
 @dataclass(frozen=True)

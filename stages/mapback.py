@@ -15,7 +15,7 @@ from .mesh.errors import InvalidMeshError
 from .mesh.hex_quality import scaled_jacobian
 from .mesh.hexmesh import boundary_quads
 
-VERSION = 1
+VERSION = 2
 
 
 @dataclass(frozen=True)

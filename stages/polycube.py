@@ -23,7 +23,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 7
+VERSION = 8
 
 #: a local untangling pass whose energy held more than this fraction of the tets counts as the whole-mesh
 #: pass: the kitten at 10 k hexes, 321 fold-overs spread over the model, had 81 % of them in its local pass

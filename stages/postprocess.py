@@ -45,7 +45,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 25
+VERSION = 26
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from . import elliptic_energy
 from .hex_quality import scaled_jacobian
 from .simplices import tangent_frames
 
@@ -226,59 +227,6 @@ def _frames(P, G):
     return np.matmul(P.transpose(0, 2, 1), G)
 
 
-def _energy(J, w, eps, theta, *, block: int = 8192):
-    """Energy, its gradient w.r.t. J and det J, with J as (3, 3, nT) contiguous entry arrays.
-
-    J[c, j] is one (nT,) array per entry, so every step below is an elementwise operation on
-    contiguous vectors (batched (nT, 3, 3) matrix code spends its time on strides and tiny matmuls).
-    The tets go through in blocks of ``block`` so that the forty-odd temporaries stay in the cache: on
-    114 k tets 9.5 ms per evaluation instead of 13.4 ms (8.4 instead of 25 beside a second busy
-    process); below ~50 k tets no gain end to end. Same values: every step is per tet.
-    """
-    nT = J.shape[2]
-    if nT <= block:
-        E_t, dJ, D = _energy_terms(J, w, eps, theta)
-        return float(np.dot(w, E_t)), dJ, D
-    E_t, dJ, D = np.empty(nT), np.empty_like(J), np.empty(nT)
-    # near-equal blocks of a multiple of 64 tets (a tiny last block takes other ufunc loops, 1 ulp apart)
-    size = -(-nT // round(nT / block) // 64) * 64
-    for start in range(0, nT, size):
-        part = slice(start, min(start + size, nT))
-        E_t[part], dJ[:, :, part], D[part] = _energy_terms(np.ascontiguousarray(J[:, :, part]), w[part], eps, theta)
-    return float(np.dot(w, E_t)), dJ, D
-
-
-def _energy_terms(J, w, eps, theta):
-    """Per-tet energy E_t (unweighted), the weighted gradient w.r.t. J and det J (see :func:`_energy`)."""
-    # cofactor C = d det / d J: column k is the cross product of the other two columns
-    C = np.empty_like(J)
-    for k, (u, v) in enumerate(((1, 2), (2, 0), (0, 1))):
-        a, b = J[:, u], J[:, v]
-        C[0, k] = a[1] * b[2] - a[2] * b[1]
-        C[1, k] = a[2] * b[0] - a[0] * b[2]
-        C[2, k] = a[0] * b[1] - a[1] * b[0]
-    D = J[0, 0] * C[0, 0] + J[1, 0] * C[1, 0] + J[2, 0] * C[2, 0]
-    s = np.sqrt(eps * eps + D * D)
-    c = chi(D, eps)
-    dc = c / s  # chi'(D)
-    f = np.einsum("ijt,ijt->t", J, J)
-    c23 = 1.0 / np.cbrt(c) ** 2
-    E_t = (1.0 - theta) * f * c23 + theta * (1.0 + D * D) / c
-    dD = (1.0 - theta) * (-2.0 / 3.0) * f * c23 / c * dc + theta * (2.0 * D / c - (1.0 + D * D) * dc / (c * c))
-    dJ = ((2.0 * (1.0 - theta)) * c23 * w) * J + (dD * w) * C
-    return E_t, dJ, D
-
-
-def _jacobian_matrix(T, G, n_coords):
-    """(9 nT, n_coords) CSR K with ``(K x).reshape(3, 3, nT)[c, j] = sum_i x[3 T[t, i] + c] G[t, i, j]``."""
-    nT = len(T)
-    t, i, c, j = np.meshgrid(np.arange(nT), np.arange(4), np.arange(3), np.arange(3), indexing="ij")
-    rows = ((c * 3 + j) * nT + t).ravel()
-    cols = (3 * np.asarray(T, dtype=np.int64)[t, i] + c).ravel()
-    vals = np.asarray(G, dtype=np.float64)[t, i, j].ravel()
-    return sp.csr_matrix((vals, (rows, cols)), shape=(9 * nT, n_coords))
-
-
 def energy_and_gradient(x, T, G, w, eps, theta):
     """Elliptic energy E_eps(x) and its gradient with respect to the flattened coordinates.
 
@@ -288,10 +236,13 @@ def energy_and_gradient(x, T, G, w, eps, theta):
     -------
     E : float; dE/dx : (3 nX,) float64.
     """
-    x = np.asarray(x, dtype=np.float64).ravel()
-    K = _jacobian_matrix(T, G, x.size)
-    E, dJ, _ = _energy((K @ x).reshape(3, 3, len(T)), np.asarray(w, dtype=np.float64), eps, theta)
-    return E, K.T @ dJ.ravel()
+    x = np.ascontiguousarray(x, dtype=np.float64).ravel()
+    T = np.ascontiguousarray(T, dtype=np.int64)
+    grad = np.empty_like(x)
+    E = elliptic_energy.energy_and_gradient(x, T, np.ascontiguousarray(G, dtype=np.float64),
+                                            np.ascontiguousarray(w, dtype=np.float64), eps, theta, grad,
+                                            np.empty(len(T)))
+    return E, grad
 
 
 def determinants(x, T, G):
@@ -401,9 +352,9 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
     -----
     eps starts at sqrt(1e-12 + 0.04 min(det, 0)^2) and follows the paper's rule
     mu = (1 - sigma) chi_eps(min det), eps <- 2 sqrt(mu (mu - min det)) if min det < mu else 1e-10,
-    sigma = max(1 - E / E_prev, sigma_min). Cost per evaluation O(nT), fully vectorised (the tet corner
-    gather and the reference gradients are folded into one sparse matrix M from z to the 9 entries
-    of every J, so an evaluation is two sparse mat-vecs plus elementwise vector algebra); the minimiser is a small numpy L-BFGS (:func:`_lbfgs`).
+    sigma = max(1 - E / E_prev, sigma_min). Cost per evaluation O(nT): x = B z + c, one compiled
+    loop over the tets (:mod:`stages.mesh.elliptic_energy`) and B^T times its gradient; the minimiser
+    is a small numpy L-BFGS (:func:`_lbfgs`).
 
     ``B`` may have more rows than real vertices: extra "virtual" vertices whose positions are affine
     in the variables (the polycube's ghost apexes over boundary faces) join tets like real ones.
@@ -418,30 +369,26 @@ def untangle(T, G, w, B, c, z0, *, theta: float = 0.25, max_rounds: int = 30, ma
         B, c = selection(index, Q)
         out = untangle(T, G, w, B, c, Q[~on_boundary].ravel(), theta=1 / 128)
     """
-    T = np.asarray(T, dtype=np.int64)
+    T = np.ascontiguousarray(T, dtype=np.int64)
     B = sp.csr_matrix(B)
     c = np.asarray(c, dtype=np.float64)
     z = np.asarray(z0, dtype=np.float64).copy()
-    w = np.asarray(w, dtype=np.float64)
-    G = np.asarray(G, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    G = np.ascontiguousarray(G, dtype=np.float64)
     if normalize:
         mean_det = float(np.dot(w, determinants(B @ z + c, T, G)) / w.sum())
         if mean_det > 0:
             G = G / np.cbrt(mean_det)
 
-    # J entries of every tet as one sparse map of the variables: J = M z + m, (9 nT) in (3, 3, nT) order
-    nT = len(T)
-    K = _jacobian_matrix(T, G, B.shape[0])
-    M = (K @ B).tocsr()
-    Mt = M.T.tocsr()
-    m = K @ c
+    Bt = B.T.tocsr()
+    grad_x, energy_t = np.empty(B.shape[0]), np.empty(len(T))
 
     center = z.copy() if prox_center is None else np.asarray(prox_center, dtype=np.float64)
     prox = None if prox is None else np.asarray(prox, dtype=np.float64)
 
     def fun(zz, eps):
-        E, dJ, _ = _energy((M @ zz + m).reshape(3, 3, nT), w, eps, theta)
-        g = Mt @ dJ.ravel()
+        E = elliptic_energy.energy_and_gradient(B @ zz + c, T, G, w, eps, theta, grad_x, energy_t)
+        g = Bt @ grad_x
         if prox is not None:
             dz = zz - center
             E, g = E + 0.5 * float(np.dot(prox, dz * dz)), g + prox * dz

@@ -105,8 +105,9 @@ def test_hex_edges_lists_each_shared_edge_once():
 
 
 def test_corner_jacobians_are_those_of_each_corners_own_normalised_edges():
-    """The shared-edge evaluation gives, bit for bit, det[e1, e2, e3] of every corner's three edge vectors
-    each normalised on its own (and -1 at a corner with a zero-length edge)."""
+    """The shared-edge evaluation gives det[e1, e2, e3] of every corner's three edge vectors each
+    normalised on its own, to the last bits (the sum of the three products may round in another order),
+    and -1 at a corner with a zero-length edge."""
     rng = np.random.default_rng(3)
     P = np.vstack([HEX_CORNERS + rng.normal(scale=0.2, size=(8, 3)) for _ in range(200)])
     H = np.arange(len(P)).reshape(-1, 8)
@@ -117,5 +118,5 @@ def test_corner_jacobians_are_those_of_each_corners_own_normalised_edges():
     expected = np.where((n > 0).all(axis=2),
                         np.einsum("hci,hci->hc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2])), -1.0)
     got = corner_jacobians(P, H)
-    assert np.array_equal(got, expected)
+    assert np.abs(got - expected).max() <= 4 * np.finfo(float).eps
     assert (got[:5, [0, 1]] == -1.0).all()

@@ -173,13 +173,27 @@ def test_a_min_det_that_only_follows_eps_down_is_no_progress():
     assert not U._made_progress(2, -0.0378, 0.1, best)    # above -eps but less than 1 % higher
 
 
-def test_blocked_energy_is_the_whole_energy_bit_for_bit():
-    # the energy goes through the tets in cache-sized blocks: the same numbers as one pass over all
+def test_compiled_energy_is_the_formula_on_folded_and_valid_tets():
+    # a plain numpy evaluation of E = sum w [(1 - theta) |J|^2 / chi^(2/3) + theta (1 + det^2) / chi]
     rng = np.random.default_rng(3)
-    nT = 20_001
-    J = np.ascontiguousarray(np.eye(3)[:, :, None] + 0.6 * rng.standard_normal((3, 3, nT)))
-    w = rng.random(nT)
-    whole = U._energy(J, w, 1e-3, 0.25, block=10**9)
-    for block in (64, 1000, 8192):
-        E, dJ, D = U._energy(J, w, 1e-3, 0.25, block=block)
-        assert E == whole[0] and np.array_equal(dJ, whole[1]) and np.array_equal(D, whole[2])
+    nX, nT, eps, theta = 60, 400, 0.05, 0.25
+    x = rng.standard_normal(3 * nX)
+    T = np.array([rng.choice(nX, 4, replace=False) for _ in range(nT)])
+    G, w = rng.standard_normal((nT, 4, 3)), rng.random(nT)
+    J = np.einsum("tic,tij->tcj", x.reshape(-1, 3)[T], G)
+    D = np.linalg.det(J)
+    assert (D < 0).sum() > 100 and (D > 0).sum() > 100
+    s = np.sqrt(eps**2 + D**2)
+    chi = np.where(D < 0, eps**2 / (2 * (s - D)), 0.5 * (D + s))  # (D + s) / 2 without cancellation
+    expected = np.sum(w * ((1 - theta) * np.einsum("tcj,tcj->t", J, J) / chi ** (2 / 3)
+                           + theta * (1 + D**2) / chi))
+    E, g = U.energy_and_gradient(x, T, G, w, eps, theta)
+    assert E == pytest.approx(expected, rel=1e-12)
+    # the gradient: each coordinate's central difference
+    h = 1e-6
+    for k in rng.choice(x.size, 12, replace=False):
+        step = np.zeros_like(x)
+        step[k] = h
+        fd = (U.energy_and_gradient(x + step, T, G, w, eps, theta)[0]
+              - U.energy_and_gradient(x - step, T, G, w, eps, theta)[0]) / (2 * h)
+        assert fd == pytest.approx(g[k], rel=1e-5, abs=1e-6 * np.abs(g).max())
