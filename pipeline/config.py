@@ -26,11 +26,13 @@ def _extra_tables():
 
     return {"input": (io.load_input, {}),
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
-                                            "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0)})}
+                                            "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
+                                            "max_polycube_hausdorff": (0.0, None)})}
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
-                     tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05):
+                     tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
+                     max_polycube_hausdorff: float = 0.04):
     """How the run goes on when the polycube route fails.
 
     Parameters
@@ -54,6 +56,11 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         A polycube mesh whose minimum scaled Jacobian after postprocess is below this counts as a
         failure of the polycube route: with ``fallback = 'grid'`` the grid mesher meshes the model
         instead (0, or ``fallback = 'none'``: any polycube mesh is kept). The grid mesh is not held to it.
+    max_polycube_hausdorff : float
+        The same for the Hausdorff distance between the polycube mesh's boundary and the input, over the
+        bbox diagonal (``hex.hausdorff_rel``): a polycube mesh this far from the input has boundary
+        points that did not land on it (their projection would invert hexes) or lost a part of it, and
+        gives way to the grid mesh (0: no bound).
     """
 
 

@@ -11,4 +11,4 @@ class CacheWarning(UserWarning):
 
 
 class LowQualityError(HexcubeError):
-    """The polycube route's hex mesh is below ``pipeline.min_polycube_sj``: the grid mesher takes over."""
+    """The polycube route's hex mesh breaks ``pipeline.min_polycube_sj`` or ``pipeline.max_polycube_hausdorff``: the grid mesher takes over."""

@@ -87,8 +87,10 @@ FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 #: too (postprocess: hexes of the mapped-back mesh that stay inverted)
 FALLBACK_AFTER = ("postprocess",)
 
-#: the metric of a :data:`FALLBACK_AFTER` stage that ``pipeline.min_polycube_sj`` bounds from below
-QUALITY_METRIC = "hex.min_scaled_jacobian"
+#: the bounds on the metrics of a :data:`FALLBACK_AFTER` stage that a polycube mesh must meet: metric ->
+#: (the ``pipeline`` option that holds the bound, "min" or "max"); a bound of 0 is no bound
+QUALITY_BOUNDS = {"hex.min_scaled_jacobian": ("min_polycube_sj", "min"),
+                  "hex.hausdorff_rel": ("max_polycube_hausdorff", "max")}
 
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6

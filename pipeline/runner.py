@@ -206,17 +206,16 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
     refinements_left = config["pipeline"]["grid_refinements"]
 
     def too_poor(stage_name, row, folder, key) -> bool:
-        """Whether ``row`` is a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh's
-        :data:`registry.QUALITY_METRIC` is below ``pipeline.min_polycube_sj``; if so, the failure is
-        remembered for its cache key and set as the run's fallback reason (the grid mesher then takes over)."""
+        """Whether ``row`` is a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh
+        breaks a bound of :data:`registry.QUALITY_BOUNDS`; if so, the failure is remembered for its cache
+        key and set as the run's fallback reason (the grid mesher then takes over)."""
         nonlocal fallback
-        value = row.metrics.get(registry.QUALITY_METRIC)
-        floor = config["pipeline"]["min_polycube_sj"]
-        if stage_name not in registry.FALLBACK_AFTER or value is None or not _below_floor(value, floor):
+        broken = _broken_bounds(row.metrics, config["pipeline"])
+        if stage_name not in registry.FALLBACK_AFTER or not broken:
             return False
-        exc = LowQualityError(f"{stage_name}: the polycube mesh's {registry.QUALITY_METRIC} {value:.3g} is below "
-                              f"pipeline.min_polycube_sj = {floor:g}")
-        _remember_failure(folder, key, exc, row.wall_s, value=value)
+        exc = LowQualityError(f"{stage_name}: the polycube mesh's {' and '.join(broken)}")
+        measured = {m: row.metrics[m] for m in registry.QUALITY_BOUNDS if m in row.metrics}
+        _remember_failure(folder, key, exc, row.wall_s, metrics=measured)
         fallback = _fallback_info(stage_name, type(exc).__name__, str(exc))
         return True
 
@@ -280,8 +279,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         known = (_known_failure(folder, key) if (can_fall_back or can_refine or can_refine_tets) and not force
                  else None)
         if (known is not None and known["type"] == LowQualityError.__name__
-                and not _below_floor(known.get("value", -np.inf), config["pipeline"]["min_polycube_sj"])):
-            known = None  # a mesh too poor for an earlier floor, not for this one
+                and not _broken_bounds(known.get("metrics", {}), config["pipeline"])):
+            known = None  # a mesh too poor for earlier bounds, not for these
         if known is not None:  # this stage failed on these very inputs before: straight to what follows
             row = StageRow(stage.name, "failed (cached)", known["wall_s"], folder)
             retry = refine_tets(stage.name, known["error"], [row])
@@ -365,9 +364,18 @@ def _shown(prior, rows):
     return prior + rows[1:] if prior else rows
 
 
-def _below_floor(value, floor) -> bool:
-    """Whether a polycube mesh of quality ``value`` fails ``pipeline.min_polycube_sj = floor`` (0: no floor)."""
-    return floor > 0 and value < floor
+def _broken_bounds(metrics, options) -> list[str]:
+    """What a polycube mesh with these ``metrics`` breaks of :data:`registry.QUALITY_BOUNDS` under the
+    ``pipeline`` ``options``, one phrase each ("hex.min_scaled_jacobian 0.01 is below
+    pipeline.min_polycube_sj = 0.05"); empty when it meets them all (or they are 0, no bound)."""
+    broken = []
+    for metric, (option, kind) in registry.QUALITY_BOUNDS.items():
+        bound, value = options.get(option, 0), metrics.get(metric)
+        if value is None or not bound > 0:
+            continue
+        if value < bound if kind == "min" else value > bound:
+            broken.append(f"{metric} {value:.3g} is {'below' if kind == 'min' else 'above'} pipeline.{option} = {bound:g}")
+    return broken
 
 
 def _failure_file(folder) -> Path:

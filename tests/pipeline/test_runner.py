@@ -319,7 +319,7 @@ def test_a_polycube_mesh_below_the_quality_floor_is_meshed_by_the_grid_mesher(to
 
     # the toy quality is c's value, the sum of its input: negative on b's output, positive on g's
     monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
-    monkeypatch.setattr(registry, "QUALITY_METRIC", "c.value")
+    monkeypatch.setattr(registry, "QUALITY_BOUNDS", {"c.value": ("min_polycube_sj", "min")})
     src, out = toy_fallback
     overrides = ["b.offset=-1.0", "pipeline.min_polycube_sj=0.5"]
     res = _run(src, out, overrides)
@@ -340,6 +340,42 @@ def test_a_polycube_mesh_below_the_quality_floor_is_meshed_by_the_grid_mesher(to
     # nor does the floor apply without the grid fallback
     alone = _run(src, out, overrides + ["pipeline.fallback=none"])
     assert [r.name for r in alone.rows] == ["input", "a", "b", "c"]
+
+
+def test_a_polycube_mesh_over_an_upper_bound_is_meshed_by_the_grid_mesher(toy_fallback, monkeypatch):
+    import json
+
+    from pipeline import io as pipeline_io
+
+    # the toy "distance" is c's value, the sum of its input: 3 n x the offset above sum(V) on b's output
+    # (offset 1), 3 n x 0.5 on g's
+    monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
+    monkeypatch.setattr(registry, "QUALITY_BOUNDS", {"c.value": ("max_polycube_hausdorff", "max")})
+    src, out = toy_fallback
+    V = pipeline_io.load_input(str(src)).V
+    bound = float(V.sum()) + 0.75 * V.size
+    overrides = ["b.offset=1.0", f"pipeline.max_polycube_hausdorff={bound!r}"]
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows][3:] == [("c", "failed"), ("g", "computed"), ("c", "computed")]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fallback.type"] == "LowQualityError"
+    assert f"is above pipeline.max_polycube_hausdorff = {bound:g}" in summary["fallback.error"]
+    # the remembered failure holds for this bound only: with a looser one b's mesh is kept, uncomputed
+    calls = dict(toy_stages.CALLS)
+    looser = _run(src, out, ["b.offset=1.0", f"pipeline.max_polycube_hausdorff={2 * bound!r}"])
+    assert [r.name for r in looser.rows] == ["input", "a", "b", "c"]
+    assert toy_stages.CALLS["b"] == calls["b"] and "fallback.used" not in json.loads((out / "summary.json").read_text())
+
+
+def test_every_broken_quality_bound_is_named():
+    options = {"min_polycube_sj": 0.05, "max_polycube_hausdorff": 0.04}
+    both = runner._broken_bounds({"hex.min_scaled_jacobian": 0.01, "hex.hausdorff_rel": 0.055}, options)
+    assert both == ["hex.min_scaled_jacobian 0.01 is below pipeline.min_polycube_sj = 0.05",
+                    "hex.hausdorff_rel 0.055 is above pipeline.max_polycube_hausdorff = 0.04"]
+    assert runner._broken_bounds({"hex.min_scaled_jacobian": 0.3, "hex.hausdorff_rel": 0.01}, options) == []
+    # a bound of 0 is none, and a metric that was not measured breaks nothing
+    assert runner._broken_bounds({"hex.min_scaled_jacobian": 0.01}, {"min_polycube_sj": 0.0}) == []
+    assert runner._broken_bounds({}, options) == []
 
 
 def test_fallback_none_stops_at_the_failing_stage(toy_fallback):
