@@ -5,8 +5,7 @@
    stages/fold_release.py): the map folds there and no interior move undoes it. Before padding.
 1. Padding: one pillow layer under the boundary, or under its smooth patches that need it (selective;
    stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset). Steps 2-4 finish every
-   candidate (no layer, full, selective), in parallel processes on a large mesh (PARALLEL_MIN_HEXES);
-   the best is kept and polished.
+   candidate (no layer, full, selective); the best is kept and polished.
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
    is kept only if it has no more inverted hexes and a min scaled Jacobian at least as high.
@@ -244,7 +243,11 @@ def postprocess(
     if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
         jobs.append(("full" if chosen.all() else "selective",
                      *hexmesh.pillow(P, H, offset=padding_offset, quads=chosen), options))
-    candidates = _finish_all(jobs, X, F, feat_E)
+    # one after the other: finishing them in parallel processes (tried) no longer paid once the untangler
+    # and the corner Jacobians were compiled: the largest candidate takes most of the time, and a worker's
+    # start-up (imports, AABB trees) the rest (the bunny's 16 k-hex grid mesh: 98.8 s serial, 103.7 s
+    # with one process per candidate; hexme_n05o 14.3 s, 17.5 s)
+    candidates = [dict(_finish(P, H, X, F, n_pad, **opts), layer=layer) for layer, P, H, n_pad, opts in jobs]
     if jobs[0][0] == "none":
         candidates[0]["untangled"] |= released
     best = candidates[0]
@@ -316,47 +319,6 @@ def _better(a: HexQuality, b: HexQuality) -> bool:
     if abs(a.min_scaled_jacobian - b.min_scaled_jacobian) > MIN_SJ_TIE:
         return a.min_scaled_jacobian > b.min_scaled_jacobian
     return a.mean_scaled_jacobian > b.mean_scaled_jacobian
-
-
-#: the padding candidates are finished in parallel processes, one each, when the raw mesh has at least this
-#: many hexes (a worker takes about a second to start and import), the machine has two or more cores and
-#: this process may start children: not in a dask worker (a daemon), where the bench already runs one model
-#: per core. hexme_n05o's raw mesh (7 423 hexes): postprocess 33.2 s serial, 22.9 s in parallel; a pool
-#: that cannot start or loses a worker (OSError, BrokenProcessPool) leaves the serial loop to do the work
-PARALLEL_MIN_HEXES = 2000
-
-
-def _finish_all(jobs, X, F, feature_edges):
-    """Each job ``(layer, P, H, n_pad, options)`` finished by :func:`_finish` (in parallel processes when
-    :data:`PARALLEL_MIN_HEXES` and the machine allow); returns their result dicts with ``layer`` set, in
-    order. The processes compute exactly what the serial loop does."""
-    import multiprocessing
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    serial = (len(jobs) < 2 or min(len(job[2]) for job in jobs) < PARALLEL_MIN_HEXES or cores < 2
-              or multiprocessing.current_process().daemon)
-    done = None
-    if not serial:
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures.process import BrokenProcessPool
-
-        try:
-            # the projector's AABB trees do not pickle: each worker builds its own from (X, F, feature_edges)
-            with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_finish_in_worker, P, H, X, F, n_pad, feature_edges,
-                                       {k: v for k, v in opts.items() if k != "projector"})
-                           for _, P, H, n_pad, opts in jobs]
-                done = [f.result() for f in futures]
-        except (OSError, BrokenProcessPool):
-            pass  # done stays None: the serial loop below does the work
-    if done is None:
-        done = [_finish(P, H, X, F, n_pad, **opts) for _, P, H, n_pad, opts in jobs]
-    return [dict(result, layer=job[0]) for job, result in zip(jobs, done)]
-
-
-def _finish_in_worker(P, H, X, F, n_pad, feature_edges, options):
-    return _finish(P, H, X, F, n_pad, projector=SurfaceProjector(X, F, feature_edges), **options)
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,

@@ -1,11 +1,6 @@
 """Tests of stages/postprocess.py and stages/mesh/hexmesh.py: padding, monotone smoothing, projection, quality."""
-import concurrent.futures
-import multiprocessing
-
 import numpy as np
 import pytest
-
-import stages.postprocess as postprocess_module
 
 from stages.fold_release import release_boundary_folds
 from stages.mapback import mapback
@@ -210,26 +205,6 @@ def test_selective_padding_beats_full_padding_on_the_arch(arch):
     assert q["selective"].min_scaled_jacobian > max(q["off"].min_scaled_jacobian, q["on"].min_scaled_jacobian) + 0.1
     assert q["selective"].mean_scaled_jacobian > q["on"].mean_scaled_jacobian + 0.02
     assert q["auto"] == q["selective"]
-
-
-def test_candidates_finished_in_parallel_processes_are_the_serial_ones(arch, monkeypatch):
-    """The three padding candidates in worker processes (each with its own projector) give the mesh the
-    serial loop gives, bit for bit; so does a daemon process (a dask worker), which runs them serially."""
-    m, X, F = arch
-    monkeypatch.setattr(postprocess_module, "PARALLEL_MIN_HEXES", 10**9)
-    serial = postprocess(m.P, m.H, X, F, padding="auto")
-    monkeypatch.setattr(postprocess_module, "PARALLEL_MIN_HEXES", 0)
-    started = []
-    real_pool = concurrent.futures.ProcessPoolExecutor
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor",
-                        lambda *a, **k: started.append(a) or real_pool(*a, **k))
-    parallel = postprocess(m.P, m.H, X, F, padding="auto")
-    assert started == [(3,)]  # none, full and selective, one process each
-    assert parallel.metrics == serial.metrics and parallel.metrics.padding_layer == "selective"
-    assert np.array_equal(parallel.P, serial.P) and np.array_equal(parallel.H, serial.H)
-    monkeypatch.setattr(multiprocessing.current_process(), "daemon", True, raising=False)
-    assert postprocess(m.P, m.H, X, F, padding="auto").metrics == serial.metrics
-    assert started == [(3,)]
 
 
 def test_inputs_are_not_mutated(curved):
