@@ -151,6 +151,12 @@ def grow_vertices(cells, mask, rings):
     """
     cells = np.asarray(cells)
     mask = np.array(mask, dtype=bool)
+    marked = np.count_nonzero(mask)
     for _ in range(rings):
         mask[cells[mask[cells].any(axis=1)].ravel()] = True
+        # a ring that adds nothing is the fixpoint: callers pass rings = n_vertices for "the whole
+        # component" (the polycube's second untangling pass: 13 s a call on 54 k tets before this stop)
+        if np.count_nonzero(mask) == marked:
+            break
+        marked = np.count_nonzero(mask)
     return mask
