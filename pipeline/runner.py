@@ -106,7 +106,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
-    memo = "file" if not force else None
+    # --force starts a run again from the configured tets; a forced rerun of one stage (``only``) keeps
+    # the remembered finer ones, where its cached inputs are
+    memo = "file" if not force or only is not None else None
     while True:
         try:
             return _run(source, out, config, until=until, only=only, force=force, hooks=hooks, memo=memo,

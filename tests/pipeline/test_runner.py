@@ -248,6 +248,10 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     assert set(statuses(rerun).values()) == {"cached"} and toy_stages.CALLS == calls
     assert [state for _, state, _ in runner.status(out, config.load(None, overrides))] == ["fresh"] * 4
     assert json.loads((out / "summary.json").read_text())["pipeline.tet_refinements"] == 1
+    # a forced rerun of one stage runs on the finer mesh, whose outputs are cached
+    again = _run(src, out, overrides, only="c", force=True)
+    assert statuses(again) == {"input": "cached", "a": "cached", "b": "cached", "c": "computed"}
+    assert toy_stages.CALLS["a"] == calls["a"] and toy_stages.CALLS["c"] == calls["c"] + 1
     # with refinements switched off the remembered finer mesh is not used either
     plain = _run(src, out, overrides + ["pipeline.tet_refinements=0"], until="a")
     assert statuses(plain)["a"] == "computed"
