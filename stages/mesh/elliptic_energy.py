@@ -6,8 +6,8 @@ J_t = sum_i x_i (x) G[t, i] (Garanzha et al. 2021; :mod:`stages.mesh.untangle` m
 Why compiled (numba): the numpy version took two sparse mat-vecs (positions to the 9 entries of every
 J and back) and some forty temporaries per evaluation. One loop that gathers each tet's 4 points, forms
 J, its cofactors and the energy, and scatters the gradient, computes the same in registers: on the
-kitten's 10 k-hex mesh (81 792 corner tets) 6.9 ms per evaluation instead of 20-26 ms. One thread,
-because the stages already run in parallel processes (the bench's workers, the padding candidates).
+kitten's 10 k-hex mesh (81 792 corner tets) 6.9 ms per evaluation instead of 20-26 ms. One thread:
+two threads gained 15 % (5.9 ms), and the bench already runs one model per core.
 """
 from __future__ import annotations
 
