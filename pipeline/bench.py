@@ -24,7 +24,7 @@ from pathlib import Path
 
 from . import cache, config as config_mod, io, registry, report, runner
 from .errors import ConfigError
-from .bench_results import write_results
+from .bench_results import REMEMBERED_PEAK, write_results
 from .files import write_json
 
 SHARED_UNTIL = "label"              # stages up to here do not depend on repair.enabled
@@ -347,7 +347,7 @@ def _remembered_peak(run, peak, computed):
         return peak
     try:
         data = json.loads(path.read_text())
-        return float(data["peak_rss_mb"]), f"{data['peak_rss_method']} (of the run that computed it)"
+        return float(data["peak_rss_mb"]), data["peak_rss_method"] + REMEMBERED_PEAK
     except (OSError, ValueError, KeyError, TypeError):
         return None, "unknown (every stage from the cache)"
 

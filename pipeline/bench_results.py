@@ -5,6 +5,9 @@ from pathlib import Path
 
 from .files import write_json
 
+#: how a run that computed nothing reports its peak memory: that of the run that computed its stages
+REMEMBERED_PEAK = " (of the run that computed it)"
+
 #: result column -> candidate summary keys, first present wins
 COLUMNS = (
     ("triangles", ("input.n_faces",)),
@@ -131,8 +134,12 @@ def results_markdown(rows, meta, plots) -> str:
     if meta.get("note"):
         lines += ["", f"**Note:** {meta['note']}"]
     methods = {r["peak_rss_method"] for r in rows if r.get("peak_rss_method")}
+    measured = sorted({m.removesuffix(REMEMBERED_PEAK) for m in methods})
+    memory = ", ".join(measured) or "not measured"
+    if any(m.endswith(REMEMBERED_PEAK) for m in methods):
+        memory += "; a run whose stages all came from the cache shows the peak of the run that computed them"
     lines += ["", "Times are the stages' compute wall times in seconds (a cached stage counts with its original "
-              "time). Peak memory: " + (", ".join(sorted(methods)) or "not measured") + ". Hausdorff is relative "
+              "time). Peak memory: " + memory + ". Hausdorff is relative "
               "to the bounding-box diagonal. Each model name links to its run report."]
     for mode in modes:
         mrows = [r for r in rows if r["mode"] == mode]

@@ -274,6 +274,14 @@ def test_a_run_served_from_the_cache_reports_the_peak_of_the_run_that_computed_i
     assert bench._remembered_peak(run, (612.5, "VmHWM"), computed=True) == (612.5, "VmHWM")
     peak, method = bench._remembered_peak(run, (140.0, "VmHWM"), computed=False)
     assert peak == 612.5 and "of the run that computed it" in method
+    # the table names the method once and says what the remembered figures are
+    from pipeline import bench_results
+
+    rows = [{"model": m, "mode": "on", "success": True, "peak_rss_method": how}
+            for m, how in (("a", "VmHWM"), ("b", method))]
+    md = bench_results.results_markdown(rows, {"modes": ["on"]}, {})
+    assert ("Peak memory: VmHWM; a run whose stages all came from the cache shows the peak of the run that "
+            "computed them.") in md
 
 
 def test_a_run_on_a_finer_tet_mesh_says_so_in_the_results_table():
