@@ -156,7 +156,8 @@ def grow_vertices(cells, mask, rings):
         mask[cells[mask[cells].any(axis=1)].ravel()] = True
         # a ring that adds nothing is the fixpoint: callers pass rings = n_vertices for "the whole
         # component" (the polycube's second untangling pass: 13 s a call on 54 k tets before this stop)
-        if np.count_nonzero(mask) == marked:
+        grown = np.count_nonzero(mask)
+        if grown == marked:
             break
-        marked = np.count_nonzero(mask)
+        marked = grown
     return mask

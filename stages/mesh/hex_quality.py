@@ -46,7 +46,7 @@ def _corner_edges():
     for i, (a, b) in enumerate(HEX_EDGES.tolist()):
         edge_id[a, b], edge_id[b, a] = (i, 1.0), (i, -1.0)
     pairs = [[edge_id[c, int(n)] for n in CORNER_NEIGHBOURS[c]] for c in range(8)]
-    return (np.array([[i for i, _ in row] for row in pairs], dtype=np.int64),
+    return (np.array([[i for i, _ in row] for row in pairs]),
             np.array([np.prod([sign for _, sign in row]) for row in pairs]))
 
 
@@ -76,11 +76,8 @@ def corner_jacobians(P, H):
     P = np.ascontiguousarray(P, dtype=np.float64)
     H = np.ascontiguousarray(H)
     out = np.empty((len(H), 8))
-    _corner_jacobians(P, H, _HEX_EDGES_64, _CORNER_EDGE, _CORNER_SIGN, out)
+    _corner_jacobians(P, H, HEX_EDGES, _CORNER_EDGE, _CORNER_SIGN, out)
     return out
-
-
-_HEX_EDGES_64 = HEX_EDGES.astype(np.int64)
 
 
 @numba.njit(cache=True, error_model="numpy")
