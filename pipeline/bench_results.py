@@ -32,6 +32,9 @@ COLUMNS = (
     ("hausdorff_rel", ("hex.hausdorff_rel",)),
     ("distance_p99_rel", ("hex.distance_p99_rel",)),
     ("fallback", ("fallback.stage",)),   # the polycube-route stage whose failure the grid mesher covered
+    ("fallback_type", ("fallback.type",)),  # GridMeshBetter: the grid mesh beat a poor polycube mesh
+    ("kept", ("contest.kept",)),          # polycube / grid, when a poor polycube mesh met the grid mesh
+    ("runner_up_min_sj", ("contest.runner_up.hex.min_scaled_jacobian",)),
 )
 
 #: the Gregson-style table of RESULTS.md: header -> result column
@@ -147,8 +150,7 @@ def results_markdown(rows, meta, plots) -> str:
                   "| model | " + " | ".join(h for h, _ in GREGSON) + " | peak MB | outcome |",
                   "|---|" + "---:|" * (len(GREGSON) + 1) + "---|"]
         for r in mrows:
-            outcome = ("ok" if not r.get("fallback") else f"grid fallback ({r['fallback']} failed)") \
-                if r["success"] else f"**failed** at {r['failed_stage']}"
+            outcome = _outcome(r)
             if r.get("tet_refinements"):
                 outcome += ", on a finer tet mesh"
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
@@ -181,9 +183,33 @@ def results_markdown(rows, meta, plots) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _outcome(r) -> str:
+    """The outcome cell of a run's row in RESULTS.md."""
+    if not r["success"]:
+        return f"**failed** at {r['failed_stage']}"
+    other = r.get("runner_up_min_sj")
+    if _grid_kept(r):
+        return f"grid mesh, better than the polycube mesh (min SJ {_fmt(other)})"
+    if r.get("fallback"):
+        return f"grid fallback ({r['fallback']} failed)"
+    if r.get("kept") == "polycube":
+        return f"ok, better than the grid mesh (min SJ {_fmt(other)})" if other is not None else "ok (the grid route failed)"
+    return "ok"
+
+
+def _grid_kept(r) -> bool:
+    """The polycube route made a mesh, and the grid mesh beat it (``pipeline.compare_grid_below``)."""
+    return r.get("fallback_type") == "GridMeshBetter"
+
+
 def _through_polycube(r) -> bool:
-    """The run meshed, and not through the grid fallback."""
+    """The run meshed, and its mesh is the polycube mesh."""
     return bool(r["success"] and not r.get("fallback"))
+
+
+def _polycube_route_ok(r) -> bool:
+    """The run meshed, and the polycube route made a mesh (kept, or beaten by the grid mesh)."""
+    return _through_polycube(r) or bool(r["success"] and _grid_kept(r))
 
 
 def _comparison(rows) -> list[str]:
@@ -194,19 +220,21 @@ def _comparison(rows) -> list[str]:
         rs = [by[(m, mode)] for m in models if (m, mode) in by]
         ok = [r for r in rs if r["success"]]
         polycube = [r for r in rs if _through_polycube(r)]
+        beaten = [r for r in rs if r["success"] and _grid_kept(r)]
         sj = [r["mean_sj"] for r in ok if r.get("mean_sj") is not None]
         mins = [r["min_sj"] for r in ok if r.get("min_sj") is not None]
         inv = [r["inverted_hexes"] for r in ok if r.get("inverted_hexes") is not None]
         stats[mode] = [
             f"{len(polycube)}/{len(rs)} ({100.0 * len(polycube) / max(len(rs), 1):.0f} %)",
-            f"{len(ok) - len(polycube)}/{len(rs)}",
+            f"{len(beaten)}/{len(rs)}",
+            f"{len(ok) - len(polycube) - len(beaten)}/{len(rs)}",
             _fmt(sum(inv)) if inv else "\u2013",
             _fmt(sum(sj) / len(sj)) if sj else "\u2013",
             _fmt(min(mins)) if mins else "\u2013",
             _fmt(sum(float(r["t_total"] or 0.0) for r in rs), "t_"),
         ]
-    labels = ["meshed through the polycube", "meshed by the grid fallback", "hexes with SJ \u2264 0 (sum)",
-              "mean SJ (mean over models)", "min SJ (worst model)", "t_total (sum, s)"]
+    labels = ["meshed through the polycube", "grid mesh kept over a poorer polycube mesh", "meshed by the grid fallback",
+              "hexes with SJ \u2264 0 (sum)", "mean SJ (mean over models)", "min SJ (worst model)", "t_total (sum, s)"]
     out = ["| | repair on | repair off |", "|---|---:|---:|"]
     out += [f"| {lab} | {a} | {b} |" for lab, a, b in zip(labels, stats["on"], stats["off"])]
     changed = []
@@ -214,7 +242,7 @@ def _comparison(rows) -> list[str]:
         a, b = by.get((m, "on")), by.get((m, "off"))
         if a is None or b is None:
             continue
-        a_ok, b_ok = _through_polycube(a), _through_polycube(b)
+        a_ok, b_ok = _polycube_route_ok(a), _polycube_route_ok(b)
         if a_ok != b_ok:
             win = "on" if a_ok else "off"
             loser = b if a_ok else a
@@ -286,7 +314,7 @@ def _plots(out, rows, modes) -> dict:
     grid = [sum(1 for r in rows if r["mode"] == mode and r["success"]) - n for mode, n in zip(modes, ok)]
     names = [f"repair {m}" if m != "single" else "runs" for m in modes]
     ax.bar(names, ok, color="#1b7f3b", label="polycube")
-    ax.bar(names, grid, bottom=ok, color="#e0a800", label="grid fallback")
+    ax.bar(names, grid, bottom=ok, color="#e0a800", label="grid mesh")
     bottom = np.array(ok, dtype=float) + np.array(grid, dtype=float)
     reds = ["#b3261e", "#e06055", "#f2a49c", "#7a1a14", "#c9504a"]
     for j, st in enumerate(fail_stages):

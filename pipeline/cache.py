@@ -109,6 +109,20 @@ class StageWriter:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+def swap_folders(a, b):
+    """Exchange the names of folders ``a`` and ``b`` (or move ``a`` to ``b`` when there is no ``b``). An
+    interrupted swap leaves at most a hidden temporary folder, which :func:`clean_temporaries` removes."""
+    a, b = Path(a), Path(b)
+    if not b.exists():
+        os.replace(a, b)
+        return
+    parking = Path(tempfile.mkdtemp(prefix=f".{a.name}.swap.", dir=a.parent))
+    os.replace(a, parking / "x")
+    os.replace(b, a)
+    os.replace(parking / "x", b)
+    parking.rmdir()
+
+
 def warn_corrupt(name: str, folder):
     warnings.warn(f"cached stage {name} in {folder} does not match its manifest; recomputing it.",
                   CacheWarning, stacklevel=2)

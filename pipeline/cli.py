@@ -222,6 +222,23 @@ class _ProgressHooks:
                                f"{escape(_shorten(info['fallback.error']))}); meshing with the grid-based fallback "
                                "(pipeline.fallback = \"none\" stops here).")
 
+    def contest(self, info):
+        if self.quiet:
+            return
+        if "contest.kept" not in info:
+            self.console.print(f"[yellow]The polycube mesh's {info['contest.reason']}[/yellow]; meshing with the grid "
+                               "mesher too, to keep the better mesh (pipeline.compare_grid_below = 0 turns this off).")
+        elif "contest.grid_error" in info:
+            from rich.markup import escape
+
+            self.console.print(f"The grid route failed ({escape(_shorten(info['contest.grid_error']))}); keeping "
+                               "the polycube mesh.")
+        else:
+            other = "polycube" if info["contest.kept"] == "grid" else "grid"
+            self.console.print(f"Kept the {info['contest.kept']} mesh; the {other} mesh (min SJ "
+                               f"{info.get('contest.runner_up.hex.min_scaled_jacobian', float('nan')):.3f}) is in "
+                               f"{info['contest.runner_up_folder']}.")
+
     def refine(self, name, error):
         if name in self.tasks and self.progress:
             self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: finer grid)")

@@ -27,12 +27,13 @@ def _extra_tables():
     return {"input": (io.load_input, {}),
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
-                                            "max_polycube_hausdorff": (0.0, None)})}
+                                            "max_polycube_hausdorff": (0.0, None),
+                                            "compare_grid_below": (0.0, 1.0)})}
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
-                     max_polycube_hausdorff: float = 0.04):
+                     max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3):
     """How the run goes on when the polycube route fails.
 
     Parameters
@@ -61,6 +62,13 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         bbox diagonal (``hex.hausdorff_rel``): a polycube mesh this far from the input has boundary
         points that did not land on it (their projection would invert hexes) or lost a part of it, and
         gives way to the grid mesh (0: no bound).
+    compare_grid_below : float
+        A polycube mesh that meets those bounds but whose minimum scaled Jacobian is below this is
+        compared with the grid mesh of the same tets (``fallback = 'grid'`` only): the grid mesher and
+        postprocess run too, and the better mesh is kept, by postprocess's rule (the higher min scaled
+        Jacobian unless the two are within 0.02, then the higher mean). The other mesh stays in
+        ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh is
+        reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no comparison.
     """
 
 

@@ -85,16 +85,32 @@ def write_report(out, *, stages=None, rows=None) -> Path:
         # fell back, or the polycube route's after one) is not part of its outcome
         stale = {name for name, _ in found if name not in expected}
         found_live = [(n, f) for n, f in found if n not in stale]
+    contest = reports.read_contest(out) if not missing else {}
+    runner_up = _runner_up_stages(contest, stale)
+    stale -= runner_up
     summary = {}
     for _, folder in found_live:
         m = dict(reports.read_metrics(folder))
         m.pop("wall_s", None)
         summary.update(m)
     status = {r.name: r.status for r in rows} if rows is not None else {}
-    page = _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back)
+    status.update({name: "runner-up" for name in runner_up})
+    page = _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back, contest,
+                 [(n, f) for n, f in found if n in runner_up])
     path = out / REPORT
     write_text(path, page)
     return path
+
+
+def _runner_up_stages(contest, stale) -> set[str]:
+    """The stages of ``stale`` that made the mesh the comparison of ``pipeline.compare_grid_below`` did not
+    keep (this run's, not an older run's): the other route's and the runner-up folder."""
+    if not contest:
+        return set()
+    from . import registry
+
+    other = registry.FALLBACK_REPLACES if contest["contest.kept"] == "grid" else (registry.FALLBACK.name,)
+    return {n for n in stale if n in other or n.endswith(reports.RUNNER_UP)}
 
 
 def stage_folders(out) -> list[tuple[str, Path]]:
@@ -125,7 +141,7 @@ def caption(stage: str, png) -> str:
     if len(words) > 1 and words[0].lower() == stage.lower():
         words = words[1:]
     text = " ".join(_CAPTION_WORDS.get(w.lower(), w) for w in words)
-    return f"{stage.capitalize()}: {text}"
+    return f"{stage.replace('_', ' ').capitalize()}: {text}"
 
 
 def format_value(v) -> str:
@@ -238,7 +254,7 @@ def _stage_table(found, expected, status, stale):
             state, pill = "left over (older run)", "stale"
         elif name in status:
             state = status[name]
-            pill = "cached" if state == "cached" else "computed"
+            pill = "cached" if state in ("cached", "runner-up") else "computed"
         else:
             state = "stored" if cache.verify(folder, man.get("key", "")) == "fresh" else "corrupt"
             pill = "cached" if state == "stored" else "fail"
@@ -291,10 +307,23 @@ def _metrics_tables(found):
     return '<section><h2>Metrics</h2><div class="mgrid">' + "".join(blocks) + "</div></section>"
 
 
-def _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back=None):
+def _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back=None,
+          contest=None, runner_up=()):
     model = _model_name(out, found)
     cls, title, text = _outcome(expected, missing, failure)
-    if fell_back:
+    if contest:
+        title += f" ({contest['contest.kept']} mesh kept)"
+        text += f"<br>The polycube mesh's {_e(contest.get('contest.reason', ''))}, so the grid mesher meshed the model too"
+        if "contest.grid_error" in contest:
+            text += f", but failed (<code>{_e(contest['contest.grid_error'])}</code>); the polycube mesh is kept."
+        else:
+            figures = ", ".join(f"{label} {float(contest[f'contest.runner_up.hex.{m}']):.3g}"
+                                for m, label in (("min_scaled_jacobian", "min SJ"), ("mean_scaled_jacobian", "mean"))
+                                if f"contest.runner_up.hex.{m}" in contest)
+            text += (f" and the better mesh is kept. The {'polycube' if contest['contest.kept'] == 'grid' else 'grid'} "
+                     f"mesh ({figures}) is in <code>{_e(contest.get('contest.runner_up_folder', ''))}</code>; "
+                     "<code>pipeline.compare_grid_below = 0</code> keeps any polycube mesh that meets the bounds.")
+    elif fell_back:
         cls = "warn" if cls == "ok" else cls
         title += " (grid fallback)"
         text += (f"<br>Stage <b>{_e(fell_back.get('fallback.stage', ''))}</b> failed (<code>"
@@ -322,7 +351,7 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
 <div class="dim">run folder <code>{_e(Path(out).resolve())}</code> &middot; generated {now}</div></header>
 {_headline(summary)}
 {_stage_table(found, expected, status, stale)}
-{_gallery(found_live)}
+{_gallery(list(found_live) + list(runner_up))}
 {_metrics_tables(found_live)}
 </main></body></html>
 """

@@ -52,6 +52,18 @@ def read_fallback(out) -> dict:
     return _summary_entries(out, "fallback.used", "fallback.")
 
 
+#: suffix of the folder that keeps the mesh of the route that lost the comparison of
+#: ``pipeline.compare_grid_below`` (``08_postprocess_runner_up``)
+RUNNER_UP = "_runner_up"
+
+
+def read_contest(out) -> dict:
+    """The ``contest.*`` entries of a run folder's ``summary.json``: empty unless its polycube mesh was
+    compared with the grid mesh (``contest.kept``, ``contest.reason``, ``contest.runner_up.<metric>``,
+    ``contest.runner_up_folder``, or ``contest.grid_error`` when the grid route failed)."""
+    return _summary_entries(out, "contest.kept", "contest.")
+
+
 def read_tet_refinement(out) -> dict:
     """The ``pipeline.*`` entries of a run folder's ``summary.json``: empty unless its run started again
     from a finer tet mesh (``pipeline.tet_refinements``, ``pipeline.refined_after``)."""

@@ -6,6 +6,7 @@ import datetime as dt
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -13,6 +14,13 @@ from . import cache, io, registry, report, reports
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
+from stages.postprocess import better
+
+RUNNER_UP = reports.RUNNER_UP
+
+#: the metrics of the runner-up mesh that the summary keeps (``contest.runner_up.<metric>``)
+CONTEST_METRICS = ("hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.below_0_2",
+                   "hex.hausdorff_rel")
 
 INPUT_VERSION = 1
 
@@ -103,6 +111,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     polycube route is retried from a finer tet mesh (``config["pipeline"]["tet_refinements"]`` times at
     most, :func:`registry.refine_tets`); the run folder remembers the finer parameters
     (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
+    A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]`` is
+    compared with the grid mesh of the same tets, and the better one is kept (the other one in the
+    :data:`RUNNER_UP` folder).
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
@@ -206,6 +217,75 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         return grid_chain()
 
     refinements_left = config["pipeline"]["grid_refinements"]
+    contest = None  # the polycube mesh's row while the grid route runs to be compared with it
+    contest_info: dict = {}  # the summary's contest.* entries
+
+    def wants_contest(stage_name, row) -> bool:
+        """Whether the polycube mesh of ``row`` (a :data:`registry.FALLBACK_AFTER` stage that meets the
+        bounds) is poor enough to be compared with the grid mesh."""
+        bound = config["pipeline"]["compare_grid_below"]
+        return (may_fall_back and fallback is None and contest is None and bound > 0
+                and stage_name in registry.FALLBACK_AFTER
+                and row.metrics.get("hex.min_scaled_jacobian", 1.0) < bound)
+
+    def start_contest(row):
+        """Hold the polycube mesh's ``row`` aside and return the grid route's chain."""
+        nonlocal contest
+        contest = row
+        bound = config["pipeline"]["compare_grid_below"]
+        contest_info["contest.reason"] = (f"hex.min_scaled_jacobian {row.metrics['hex.min_scaled_jacobian']:.3g} "
+                                          f"is below pipeline.compare_grid_below = {bound:g}")
+        getattr(hooks, "contest", lambda *_: None)(contest_info)  # optional hook
+        runnable.add(registry.FALLBACK.name)
+        chain = list(registry.with_fallback(tuple(chosen)))
+        return chain[[s.name for s in chain].index(registry.FALLBACK.name):]
+
+    def settle_contest(grid_row, error=None):
+        """Keep the better of the polycube mesh (``contest``) and the grid mesh (``grid_row``; None when
+        the grid route failed with ``error``) in the stage's folder, the other in its runner-up twin."""
+        nonlocal fallback
+        poly = contest
+        grid_wins = grid_row is not None and better(_quality(grid_row.metrics), _quality(poly.metrics))
+        winner, loser = (grid_row, poly) if grid_wins else (poly, grid_row)
+        main = poly.folder.with_name(poly.folder.name.removesuffix(RUNNER_UP))
+        runner_up = main.with_name(main.name + RUNNER_UP)
+        if winner.folder != main:  # the kept mesh is where users and reruns look first
+            cache.swap_folders(winner.folder, main)
+        contest_info["contest.kept"] = "grid" if grid_wins else "polycube"
+        contest_info["contest.runner_up_folder"] = runner_up.name
+        if grid_row is None:
+            contest_info["contest.grid_error"] = error
+        else:
+            contest_info.update({f"contest.runner_up.{m}": loser.metrics[m] for m in CONTEST_METRICS
+                                 if m in loser.metrics})
+        if grid_wins:
+            rows.append(dataclasses.replace(poly, status=f"{poly.status} (runner-up)", folder=runner_up, metrics={}))
+            fallback = _fallback_info(poly.name, "GridMeshBetter", _contest_verdict(grid_row, poly))
+        else:
+            rows[:] = [dataclasses.replace(r, status=f"{r.status} (runner-up)", metrics={})
+                       if r.name == registry.FALLBACK.name and not r.status.startswith("failed") else r
+                       for r in rows]
+            if grid_row is not None:
+                rows.append(dataclasses.replace(grid_row, status=f"{grid_row.status} (runner-up)", folder=runner_up,
+                                                metrics={}))
+        kept = dataclasses.replace(winner, folder=main)
+        rows.append(kept)
+        getattr(hooks, "contest", lambda *_: None)(contest_info)
+        hooks.end(kept)
+
+    def finish(stage_name, row) -> list | None:
+        """File a stage's ``row`` (computed or cached); returns the stages to run instead of the rest of
+        the chain, or None to go on."""
+        if contest is not None and stage_name in registry.FALLBACK_AFTER:
+            settle_contest(row)
+            return None
+        if may_fall_back and fallback is None and contest is None and too_poor(stage_name, row, row.folder, key):
+            return fall_back(StageRow(stage_name, "failed", row.wall_s, row.folder))
+        if wants_contest(stage_name, row):
+            return start_contest(row)
+        rows.append(row)
+        hooks.end(row)
+        return None
 
     def too_poor(stage_name, row, folder, key) -> bool:
         """Whether ``row`` is a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh
@@ -245,9 +325,11 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         inputs = {arg: digests[ref] for arg, ref in stage.inputs.items()}
         key = cache.stage_key(stage.name, stage.version, params, inputs)
         folder = out / _folder(stage)
+        if stage.name in registry.FALLBACK_AFTER:
+            folder = _pick_folder(folder, key, taken=contest.folder if contest is not None else None)
         state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
-        can_fall_back = (may_fall_back and fallback is None
+        can_fall_back = (may_fall_back and fallback is None and contest is None
                          and stage.name in registry.FALLBACK_REPLACES + registry.FALLBACK_AFTER)
         can_refine = (fallback is not None and refinements_left > 0 and stage.name != registry.FALLBACK.name
                       and any(r.name == registry.FALLBACK.name for r in rows))
@@ -269,17 +351,15 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
             row = StageRow(stage.name, "cached", float(reports.read_metrics(folder).get("wall_s", 0.0)),
                            folder, reports.read_metrics(folder))
-            if can_fall_back and too_poor(stage.name, row, folder, key):
-                stages_, index = fall_back(StageRow(stage.name, "failed", row.wall_s, folder)), 0
-                continue
-            rows.append(row)
-            hooks.end(row)
+            instead = finish(stage.name, row)
+            if instead is not None:
+                stages_, index = instead, 0
             continue
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
         can_refine_tets = tet_refinements_left > 0 and stage.name in registry.FALLBACK_REPLACES
-        known = (_known_failure(folder, key) if (can_fall_back or can_refine or can_refine_tets) and not force
-                 else None)
+        known = (_known_failure(folder, key)
+                 if (can_fall_back or can_refine or can_refine_tets or contest is not None) and not force else None)
         if (known is not None and known["type"] == LowQualityError.__name__
                 and not _broken_bounds(known.get("metrics", {}), config["pipeline"])):
             known = None  # a mesh too poor for earlier bounds, not for these
@@ -288,6 +368,11 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             retry = refine_tets(stage.name, known["error"], [row])
             if retry is not None:
                 raise retry
+        if known is not None and contest is not None:  # the grid route failed here before: the polycube mesh stays
+            rows.append(row)
+            settle_contest(None, known["error"])
+            stages_, index = [], 0
+            continue
         if known is not None and (can_fall_back or can_refine):
             if can_fall_back:
                 fallback = _fallback_info(stage.name, known["type"], known["error"])
@@ -308,6 +393,13 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
                 _remember_failure(folder, key, exc, wall)
                 retry.rows.append(StageRow(stage.name, "failed", wall, folder))
                 raise retry from None
+            if contest is not None:  # the grid route failed: the polycube mesh stays
+                wall = time.perf_counter() - t0
+                _remember_failure(folder, key, exc, wall)
+                rows.append(StageRow(stage.name, "failed", wall, folder))
+                settle_contest(None, str(exc))
+                stages_, index = [], 0
+                continue
             if can_fall_back:
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
                 fallback = _fallback_info(stage.name, type(exc).__name__, str(exc))
@@ -321,7 +413,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
-            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **failure})
+            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info, **failure})
             if full_run:
                 report.write_report(out, rows=_shown(prior, rows))
             raise
@@ -349,12 +441,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         digests.update({f"{stage.name}.{k}": d for k, d in out_digests.items()})
         status = "recomputed (corrupt)" if state == "corrupt" else "computed"
         row = StageRow(stage.name, status, wall, folder, dict(flat, wall_s=wall))
-        if can_fall_back and too_poor(stage.name, row, folder, key):
-            stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
-            continue
-        rows.append(row)
-        hooks.end(row)
-    write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {})})
+        instead = finish(stage.name, row)
+        if instead is not None:
+            stages_, index = instead, 0
+    write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info})
     if full_run:
         report.write_report(out, rows=_shown(prior, rows))
     return RunResult(out=out, rows=_shown(prior, rows))
@@ -378,6 +468,32 @@ def _broken_bounds(metrics, options) -> list[str]:
         if value < bound if kind == "min" else value > bound:
             broken.append(f"{metric} {value:.3g} is {'below' if kind == 'min' else 'above'} pipeline.{option} = {bound:g}")
     return broken
+
+
+def _quality(metrics) -> SimpleNamespace:
+    """The hex-quality figures that :func:`stages.postprocess.better` compares, from stage ``metrics``."""
+    return SimpleNamespace(inverted=metrics.get("hex.inverted", 0),
+                           min_scaled_jacobian=metrics["hex.min_scaled_jacobian"],
+                           mean_scaled_jacobian=metrics["hex.mean_scaled_jacobian"])
+
+
+def _contest_verdict(grid_row, poly_row) -> str:
+    """``fallback.error`` of a run that kept the grid mesh because it beat the polycube mesh."""
+    g, p = grid_row.metrics, poly_row.metrics
+    return (f"{poly_row.name}: the grid mesh (min SJ {g['hex.min_scaled_jacobian']:.3f}, mean "
+            f"{g['hex.mean_scaled_jacobian']:.3f}) beats the polycube mesh (min SJ {p['hex.min_scaled_jacobian']:.3f}, "
+            f"mean {p['hex.mean_scaled_jacobian']:.3f})")
+
+
+def _pick_folder(folder, key, taken=None) -> Path:
+    """The folder of a :data:`registry.FALLBACK_AFTER` stage for ``key``: ``folder`` or its
+    :data:`RUNNER_UP` twin, whichever holds it; else the one that is not ``taken`` (by the other route's
+    mesh, in a comparison), ``folder`` first."""
+    twin = folder.with_name(folder.name + RUNNER_UP)
+    for candidate in (folder, twin):
+        if cache.verify(candidate, key) == "fresh":
+            return candidate
+    return twin if taken == folder else folder
 
 
 def _failure_file(folder) -> Path:

@@ -125,7 +125,7 @@ def postprocess(
         patches that need it only (:func:`stages.mesh.hexmesh.padding_selection`), 'auto' finishes the
         mesh each of these ways (selective only when it covers some but at most
         :data:`SELECTIVE_MAX_SHARE` of the boundary) and keeps the best
-        (:func:`_better`: the higher min scaled Jacobian, unless two are within ``MIN_SJ_TIE``, then the
+        (:func:`better`: the higher min scaled Jacobian, unless two are within ``MIN_SJ_TIE``, then the
         higher mean), because padding helps where polycube edges land on smooth surface regions and
         costs quality on axis-aligned parts. Selective padding (Cherchi et al. 2019) splits the boundary
         along its convex sharp edges and pads the patches where a hex has two nearly coplanar boundary
@@ -252,7 +252,7 @@ def postprocess(
         candidates[0]["untangled"] |= released
     best = candidates[0]
     for other in candidates[1:]:
-        if _better(other["quality"], best["quality"]):
+        if better(other["quality"], best["quality"]):
             best = other
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
@@ -311,7 +311,7 @@ POLISH_SWEEPS = 10
 POLISH_MEAN_WEIGHT = 1.0
 
 
-def _better(a: HexQuality, b: HexQuality) -> bool:
+def better(a: HexQuality, b: HexQuality) -> bool:
     """Whether mesh quality ``a`` beats ``b``: no inverted hex first, then the higher min scaled
     Jacobian unless the two are within :data:`MIN_SJ_TIE`, then the higher mean."""
     if (a.inverted == 0) != (b.inverted == 0):

@@ -306,3 +306,27 @@ def test_sharing_the_tet_mesh_shares_its_refinement_record(tmp_path):
     (src / runner.TET_REFINEMENT_FILE).unlink()
     bench.share_stages(src, dst, ["tetrahedralize"])
     assert not (dst / runner.TET_REFINEMENT_FILE).exists()
+
+
+def test_a_grid_mesh_kept_over_a_poorer_polycube_mesh_is_told_apart_from_a_fallback():
+    from pipeline import bench_results
+
+    def record(model, mode, **summary):
+        return {"model": model, "mode": mode, "success": True, "failed_stage": None, "failure": None,
+                "summary": {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.9, "hex.inverted": 0,
+                            "time.post": 1.0, **summary}}
+
+    beaten = {"fallback.stage": "postprocess", "fallback.type": "GridMeshBetter", "contest.kept": "grid",
+              "contest.runner_up.hex.min_scaled_jacobian": 0.071}
+    records = [record("kitten", "on", **beaten), record("kitten", "off", **beaten),
+               record("ring", "on", **{"contest.kept": "polycube", "contest.runner_up.hex.min_scaled_jacobian": 0.14}),
+               record("ring", "off", **{"fallback.stage": "polycube", "fallback.type": "StageFailedError"})]
+    rows = [bench_results.flat_row(r) for r in records]
+    md = bench_results.results_markdown(rows, {"modes": ["on", "off"]}, {})
+    assert "| grid mesh, better than the polycube mesh (min SJ 0.071) |" in md
+    assert "| ok, better than the grid mesh (min SJ 0.140) |" in md and "grid fallback (polycube failed)" in md
+    assert "| meshed through the polycube | 1/2 (50 %) | 0/2 (0 %) |" in md
+    assert "| grid mesh kept over a poorer polycube mesh | 1/2 | 1/2 |" in md
+    assert "| meshed by the grid fallback | 0/2 | 1/2 |" in md
+    # the kitten's polycube route worked in both modes: repair changed the outcome of the ring only
+    assert "**ring**: the polycube route succeeds only with repair on" in md and "**kitten**" not in md

@@ -371,6 +371,89 @@ def test_a_polycube_mesh_over_an_upper_bound_is_meshed_by_the_grid_mesher(toy_fa
     assert toy_stages.CALLS["b"] == calls["b"] and "fallback.used" not in json.loads((out / "summary.json").read_text())
 
 
+
+# ------------------------------------------- a poor polycube mesh against the grid mesh (toy: q is postprocess)
+
+@pytest.fixture
+def toy_contest(toy_fallback, monkeypatch):
+    """a -> b (the polycube route, b.offset sets its mesh's min SJ) -> q, or a -> g (the grid mesher,
+    g.shift sets its min SJ) -> q; q's "scaled Jacobians" are its input values (V is in [0, 1])."""
+    stages = list(registry.ALL_STAGES)
+    stages[2] = registry.Stage("c", "toy_stages", "stage_q", {"Xb": "b.Xb"}, {"limit": (0.0, None)})
+    monkeypatch.setattr(registry, "ALL_STAGES", tuple(stages))
+    monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
+    toy_stages.QUALITY_CALLS["q"] = 0
+    return toy_fallback
+
+
+def _summary(out):
+    import json
+
+    return json.loads((out / "summary.json").read_text())
+
+
+def _route(folder):
+    """Which route's mesh a cached q folder holds: its input's min, b.offset or g.shift."""
+    return float(cache.load_arrays(folder)["Xb"].min()) / 2
+
+
+def test_a_poor_polycube_mesh_gives_way_to_a_better_grid_mesh(toy_contest):
+    src, out = toy_contest
+    overrides = ["b.offset=0.1", "pipeline.compare_grid_below=0.3"]  # polycube min SJ 0.1, grid 0.5
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "computed"), ("g", "computed"),
+        ("c", "computed (runner-up)"), ("c", "computed")]
+    assert res.rows[-1].folder == out / "03_c" and _route(out / "03_c") == 0.5
+    assert _route(out / "03_c_runner_up") == pytest.approx(0.1)
+    summary = _summary(out)
+    assert summary["hex.min_scaled_jacobian"] == 0.5 and summary["contest.kept"] == "grid"
+    assert summary["contest.runner_up.hex.min_scaled_jacobian"] == pytest.approx(0.1)
+    assert summary["fallback.type"] == "GridMeshBetter" and "beats the polycube mesh" in summary["fallback.error"]
+    assert "below pipeline.compare_grid_below = 0.3" in summary["contest.reason"]
+    assert [name for name, _, _ in runner.status(out, config.load(None, overrides))] == ["input", "a", "g", "c"]
+    # a rerun takes both meshes from the cache, wherever they are, and keeps the same one
+    calls = (dict(toy_stages.CALLS), dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS))
+    rerun = _run(src, out, overrides)
+    assert [r.status for r in rerun.rows][1:] == ["cached"] * 3 + ["cached (runner-up)", "cached"]
+    assert (dict(toy_stages.CALLS), dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS)) == calls
+    assert _summary(out)["hex.min_scaled_jacobian"] == 0.5
+    # a worse grid mesh now: the polycube mesh is swapped back into the stage's folder
+    worse = _run(src, out, overrides + ["g.shift=0.05"])
+    assert [r.status for r in worse.rows][-2:] == ["computed (runner-up)", "cached"]
+    assert _route(out / "03_c") == pytest.approx(0.1) and _route(out / "03_c_runner_up") == pytest.approx(0.05)
+    summary = _summary(out)
+    assert summary["contest.kept"] == "polycube" and "fallback.used" not in summary
+    assert "g.value" not in summary  # the runner-up's stage metrics stay out of the summary
+    assert [name for name, _, _ in runner.status(out, config.load(None, overrides + ["g.shift=0.05"]))] == [
+        "input", "a", "b", "c"]
+
+
+def test_a_polycube_mesh_above_the_comparison_bound_is_kept_without_a_grid_mesh(toy_contest):
+    src, out = toy_contest
+    res = _run(src, out, ["b.offset=0.4", "pipeline.compare_grid_below=0.3"])
+    assert [r.name for r in res.rows] == ["input", "a", "b", "c"] and toy_stages.FALLBACK_CALLS["g"] == 0
+    assert not any(k.startswith("contest.") for k in _summary(out))
+    off = _run(src, out, ["b.offset=0.1", "pipeline.compare_grid_below=0"])
+    assert [r.name for r in off.rows] == ["input", "a", "b", "c"] and toy_stages.FALLBACK_CALLS["g"] == 0
+
+
+def test_the_polycube_mesh_stays_when_the_grid_route_fails(toy_contest):
+    src, out = toy_contest
+    overrides = ["b.offset=0.1", "c.limit=1.2"]  # the default bound 0.3; q fails on the grid's values (up to 1.5)
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows][3:] == [("g", "computed (runner-up)"), ("c", "failed"),
+                                                          ("c", "computed")]
+    summary = _summary(out)
+    assert summary["contest.kept"] == "polycube" and "q cannot take values" in summary["contest.grid_error"]
+    assert summary["hex.min_scaled_jacobian"] == pytest.approx(0.1) and "fallback.used" not in summary
+    rerun = _run(src, out, overrides)  # the failure is remembered: q does not run again on the grid mesh
+    assert [r.status for r in rerun.rows][3:] == ["cached (runner-up)", "failed (cached)", "cached"]
+    assert toy_stages.QUALITY_CALLS["q"] == 2
+    failing_grid = _run(src, out, overrides + ["g.fail=true"])
+    assert [(r.name, r.status) for r in failing_grid.rows][3:] == [("g", "failed"), ("c", "cached")]
+    assert "g cannot do it" in _summary(out)["contest.grid_error"]
+
 def test_every_broken_quality_bound_is_named():
     options = {"min_polycube_sj": 0.05, "max_polycube_hausdorff": 0.04}
     both = runner._broken_bounds({"hex.min_scaled_jacobian": 0.01, "hex.hausdorff_rel": 0.055}, options)

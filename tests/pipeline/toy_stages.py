@@ -50,7 +50,21 @@ def stage_c(Xb, *, interrupt: bool = False, limit: float = float("inf")):
     return RB(Xb=Xb * 2, metrics=M(float(Xb.sum())))
 
 
-def stage_g(V, *, shift: float = 0.5):
+def stage_g(V, *, shift: float = 0.5, fail: bool = False):
     """Stand-in for the grid mesher: gives c its input when b fails."""
     FALLBACK_CALLS["g"] += 1
+    if fail:
+        raise StageFailedError("g cannot do it.")
     return RB(Xb=V + shift, metrics=M(float(shift)))
+
+
+QUALITY_CALLS = {"q": 0}
+
+
+def stage_q(Xb, *, limit: float = float("inf")):
+    """Stand-in for postprocess: its "hexes" are its input values, their scaled Jacobians the values."""
+    QUALITY_CALLS["q"] += 1
+    if Xb.max() > limit:
+        raise StageFailedError(f"q cannot take values over {limit}.")
+    return RB(Xb=Xb * 2, metrics={"hex": {"count": int(Xb.size), "min_scaled_jacobian": float(Xb.min()),
+                                          "mean_scaled_jacobian": float(Xb.mean()), "inverted": 0}})

@@ -10,7 +10,7 @@ from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
 from stages.mesh.untangle import hex_reference_edge
-from stages.postprocess import MIN_SJ_TIE, HexQuality, _better, postprocess
+from stages.postprocess import MIN_SJ_TIE, HexQuality, better, postprocess
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
 from test_mapback import ballish
@@ -75,7 +75,7 @@ def test_auto_padding_keeps_the_better_mesh(box, curved):
     m, X, F = curved
     auto = postprocess(m.P, m.H, X, F, padding="auto").metrics.hex
     off, on = (postprocess(m.P, m.H, X, F, padding=pad).metrics.hex for pad in ("off", "on"))
-    assert auto == (on if _better(on, off) else off)
+    assert auto == (on if better(on, off) else off)
 
 
 def test_min_sj_within_the_tie_goes_to_the_higher_mean():
@@ -84,12 +84,12 @@ def test_min_sj_within_the_tie_goes_to_the_higher_mean():
                           below_0_2=below, hausdorff_rel=0.01)
 
     unpadded, padded = quality(0.045, 148, 0.850), quality(0.034, 56, 0.872)  # the kitten at 10 k hexes
-    assert _better(padded, unpadded) and not _better(unpadded, padded)
-    assert not _better(quality(0.1796, 1, 0.751), quality(0.1799, 2, 0.840))  # hexme_i11o_s1
+    assert better(padded, unpadded) and not better(unpadded, padded)
+    assert not better(quality(0.1796, 1, 0.751), quality(0.1799, 2, 0.840))  # hexme_i11o_s1
     far = quality(0.045 - 2 * MIN_SJ_TIE, 0, 0.99)
-    assert _better(unpadded, far)  # a clearly lower minimum loses whatever the rest
-    assert _better(quality(0.01, 500, 0.5), quality(0.5, 0, 0.99, inverted=1))  # no inverted hex first
-    assert not _better(unpadded, unpadded)  # ties keep the first candidate
+    assert better(unpadded, far)  # a clearly lower minimum loses whatever the rest
+    assert better(quality(0.01, 500, 0.5), quality(0.5, 0, 0.99, inverted=1))  # no inverted hex first
+    assert not better(unpadded, unpadded)  # ties keep the first candidate
 
 
 def test_smoothing_never_lowers_the_minimum(curved):
