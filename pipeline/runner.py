@@ -169,6 +169,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
     rows.append(row)
     hooks.end(row)
 
+    config = grid_follows_voxelize(config)
     tet = registry.TET_STAGE
     base_tets = config.get(tet)
     if memo == "file":
@@ -470,6 +471,18 @@ def _broken_bounds(metrics, options) -> list[str]:
     return broken
 
 
+def grid_follows_voxelize(config) -> dict:
+    """``config`` with the grid mesher's cell size or count taken from voxelize's when the grid mesher
+    sets neither and voxelize sets one: the hex size or count a run asks for holds for whichever mesher
+    makes its mesh (the fallback, or the grid mesh a poor polycube mesh is compared with)."""
+    grid, vox = config.get(registry.FALLBACK.name), config.get("voxelize")
+    if grid is None or vox is None or any(grid.get(k, 0) > 0 for k in registry.REFINED_PARAMS):
+        return config
+    if not any(vox.get(k, 0) > 0 for k in registry.REFINED_PARAMS):
+        return config
+    return {**config, registry.FALLBACK.name: dict(grid, **{k: vox.get(k, 0) for k in registry.REFINED_PARAMS})}
+
+
 def _quality(metrics) -> SimpleNamespace:
     """The hex-quality figures that :func:`stages.postprocess.better` compares, from stage ``metrics``."""
     return SimpleNamespace(inverted=metrics.get("hex.inverted", 0),
@@ -584,6 +597,7 @@ def status(out, config):
     memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE), config["pipeline"]["tet_refinements"])
     if memo is not None:  # the last run refined the tet mesh
         config = {**config, registry.TET_STAGE: memo["params"]}
+    config = grid_follows_voxelize(config)
     broken = False
     chain = registry.stages()
     if reports.read_fallback(out):

@@ -24,7 +24,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import mean_edge_length, tet_volumes
 
-VERSION = 2
+VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,10 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
     size : float
         Cell edge h (used when > 0).
     target_count : int
-        Approximate number of grid cells N when ``size`` is 0: h = (vol / N)^(1/3); with neither,
-        h = the mean boundary edge length (as the voxelize stage does for a polycube).
+        Approximate number of hexes N, the padding layer's included, when ``size`` is 0: h solves
+        vol / h^3 + 1.5 area / h^2 = N (the staircase boundary has about 1.5 x the area of a surface
+        whose normals point every way, and each of its quads gets a padding hex); with neither, h = the
+        mean boundary edge length (as the voxelize stage does for a polycube).
     depth : float
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float
@@ -82,7 +84,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
     if size > 0:
         h = float(size)
     elif target_count > 0:
-        h = float(np.cbrt(tet_volumes(X, T).sum() / target_count))
+        h = _cell_size_for(target_count, tet_volumes(X, T).sum(), _area(X, F))
     else:
         h = mean_edge_length(X, F)
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
@@ -122,6 +124,22 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
                           n_padding=len(pad), n_hex=len(H), min_sj=float(sj.min()), mean_sj=float(sj.mean()),
                           n_inverted=int((sj <= 0).sum()))
     return GridResult(P=P, H=H, metrics=metrics)
+
+
+#: staircase boundary area over the surface's: the mean of |n_x| + |n_y| + |n_z| over directions
+STAIRCASE_AREA = 1.5
+
+
+def _cell_size_for(count, volume, area) -> float:
+    """The cell edge h for which ``volume`` / h^3 cells and :data:`STAIRCASE_AREA` ``area`` / h^2 padding
+    hexes make ``count`` hexes (the positive root in 1/h)."""
+    roots = np.roots([float(volume), STAIRCASE_AREA * float(area), 0.0, -float(count)])
+    inv_h = max(r.real for r in roots if abs(r.imag) < 1e-9 * max(abs(r), 1.0) and r.real > 0)
+    return 1.0 / float(inv_h)
+
+
+def _area(X, F) -> float:
+    return 0.5 * float(np.linalg.norm(np.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]]), axis=1).sum())
 
 
 def _surface_points(P, Q, on, X, F64, *, max_distance):

@@ -487,3 +487,14 @@ def test_the_refined_grid_has_cells_0_6_times_as_large():
     finer = registry.refine_fallback(params, {"gridmesh.size": 2.0, "gridmesh.n_hex": 7})
     assert finer == dict(params, size=pytest.approx(1.2), target_count=0)
     assert params["size"] == 0.0  # the run's own parameters are not changed
+
+
+def test_the_grid_mesher_takes_the_hex_size_or_count_asked_of_voxelize():
+    asked = config.load(None, ["voxelize.target_count=10000"])
+    assert runner.grid_follows_voxelize(asked)["gridmesh"]["target_count"] == 10000
+    sized = runner.grid_follows_voxelize(config.load(None, ["voxelize.size=0.02"]))["gridmesh"]
+    assert sized["size"] == 0.02 and sized["target_count"] == 0
+    own = config.load(None, ["voxelize.target_count=10000", "gridmesh.size=0.05"])
+    assert runner.grid_follows_voxelize(own)["gridmesh"] == own["gridmesh"]  # its own setting wins
+    plain = config.load(None)
+    assert runner.grid_follows_voxelize(plain) is plain

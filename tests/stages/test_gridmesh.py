@@ -87,8 +87,15 @@ def test_default_size_is_the_mean_edge_and_target_count_sets_it():
     X, T = fan_tets(V, F)
     a = gm.gridmesh(X, T, F)
     assert abs(a.metrics.size - 0.2) < 0.05
-    b = gm.gridmesh(X, T, F, target_count=500)
-    assert abs(b.metrics.n_cells - 500) < 150
+    for count in (500, 3000):  # the count holds the padding layer's hexes too
+        b = gm.gridmesh(X, T, F, target_count=count)
+        assert abs(b.metrics.n_hex - count) < 0.2 * count, (count, b.metrics.n_hex)
+        assert b.metrics.n_padding > 0.3 * b.metrics.n_hex  # a sphere this coarse is mostly its boundary
+
+
+def test_the_cell_size_for_a_count_solves_cells_plus_padding():
+    h = gm._cell_size_for(1000, 2.0, 9.0)
+    assert 2.0 / h**3 + gm.STAIRCASE_AREA * 9.0 / h**2 == pytest.approx(1000)
 
 
 def test_too_large_cells_fail_clearly():
