@@ -136,7 +136,7 @@ def _cmd_config(args) -> int:
 
 
 def _cmd_cache(args) -> int:
-    from . import registry
+    from . import registry, reports
 
     out = Path(args.out)
     names = ["input"] + registry.names()
@@ -147,11 +147,12 @@ def _cmd_cache(args) -> int:
     start = names.index(args.stage) if args.stage else 0
     removed = 0
     for i, name in enumerate(names[start:], start=start):
-        folder = out / f"{i:02d}_{name}"
-        if folder.is_dir():
-            shutil.rmtree(folder)
-            removed += 1
-        folder.with_name(f"{folder.name}.failed.json").unlink(missing_ok=True)  # a remembered failure
+        main = out / f"{i:02d}_{name}"
+        for folder in (main, main.with_name(main.name + reports.RUNNER_UP)):  # the runner-up mesh goes too
+            if folder.is_dir():
+                shutil.rmtree(folder)
+                removed += 1
+            folder.with_name(f"{folder.name}.failed.json").unlink(missing_ok=True)  # a remembered failure
     if registry.TET_STAGE in names and start <= names.index(registry.TET_STAGE):
         from .runner import TET_REFINEMENT_FILE
 

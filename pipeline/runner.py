@@ -284,6 +284,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             return fall_back(StageRow(stage_name, "failed", row.wall_s, row.folder))
         if wants_contest(stage_name, row):
             return start_contest(row)
+        if row.folder.name.endswith(RUNNER_UP):  # the runner-up of an earlier comparison is this run's mesh
+            main = row.folder.with_name(row.folder.name.removesuffix(RUNNER_UP))
+            cache.swap_folders(row.folder, main)
+            row = dataclasses.replace(row, folder=main)
         rows.append(row)
         hooks.end(row)
         return None

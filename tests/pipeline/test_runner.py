@@ -427,6 +427,23 @@ def test_a_poor_polycube_mesh_gives_way_to_a_better_grid_mesh(toy_contest):
     assert "g.value" not in summary  # the runner-up's stage metrics stay out of the summary
     assert [name for name, _, _ in runner.status(out, config.load(None, overrides + ["g.shift=0.05"]))] == [
         "input", "a", "b", "c"]
+    # the grid mesh wins again, then the comparison is turned off: the polycube mesh, the runner-up, is
+    # the run's mesh and moves back into the stage's folder
+    _run(src, out, overrides)
+    assert _route(out / "03_c") == 0.5
+    kept = _run(src, out, ["b.offset=0.1", "pipeline.compare_grid_below=0"])
+    assert [r.status for r in kept.rows] == ["cached"] * 4 and kept.rows[-1].folder == out / "03_c"
+    assert _route(out / "03_c") == pytest.approx(0.1) and _route(out / "03_c_runner_up") == 0.5
+
+
+def test_clearing_a_stage_clears_its_runner_up_mesh_too(toy_contest):
+    from pipeline import cli
+
+    src, out = toy_contest
+    _run(src, out, ["b.offset=0.1"])
+    assert (out / "03_c").is_dir() and (out / "03_c_runner_up").is_dir()
+    assert cli.main(["cache", "clear", "c", "--out", str(out)]) == 0
+    assert not (out / "03_c").exists() and not (out / "03_c_runner_up").exists() and (out / "02_b").is_dir()
 
 
 def test_a_polycube_mesh_above_the_comparison_bound_is_kept_without_a_grid_mesh(toy_contest):
