@@ -252,6 +252,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         runner_up = main.with_name(main.name + RUNNER_UP)
         if winner.folder != main:  # the kept mesh is where users and reruns look first
             cache.swap_folders(winner.folder, main)
+        adopt(poly.name, main)
         contest_info["contest.kept"] = "grid" if grid_wins else "polycube"
         contest_info["contest.runner_up_folder"] = runner_up.name
         if grid_row is None:
@@ -274,6 +275,13 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         getattr(hooks, "contest", lambda *_: None)(contest_info)
         hooks.end(kept)
 
+    def adopt(stage_name, folder):
+        """Make the outputs of ``stage_name`` those stored in ``folder`` (the kept mesh, after a swap), for
+        the digests and arrays that later stages read."""
+        arrays.mem = {k: v for k, v in arrays.mem.items() if not k.startswith(f"{stage_name}.")}
+        arrays.folders[stage_name] = folder
+        digests.update({f"{stage_name}.{k}": d for k, d in cache.read_manifest(folder)["outputs"].items()})
+
     def finish(stage_name, row) -> list | None:
         """File a stage's ``row`` (computed or cached); returns the stages to run instead of the rest of
         the chain, or None to go on."""
@@ -287,6 +295,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         if row.folder.name.endswith(RUNNER_UP):  # the runner-up of an earlier comparison is this run's mesh
             main = row.folder.with_name(row.folder.name.removesuffix(RUNNER_UP))
             cache.swap_folders(row.folder, main)
+            adopt(stage_name, main)
             row = dataclasses.replace(row, folder=main)
         rows.append(row)
         hooks.end(row)
@@ -331,8 +340,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         key = cache.stage_key(stage.name, stage.version, params, inputs)
         folder = out / _folder(stage)
         if stage.name in registry.FALLBACK_AFTER:
-            folder = _pick_folder(folder, key, taken=contest.folder if contest is not None else None)
-        state = cache.verify(folder, key)
+            folder, state = _pick_folder(folder, key, taken=contest.folder if contest is not None else None)
+        else:
+            state = cache.verify(folder, key)
         recompute = stage.name in runnable and (force or state != "fresh")
         can_fall_back = (may_fall_back and fallback is None and contest is None
                          and stage.name in registry.FALLBACK_REPLACES + registry.FALLBACK_AFTER)
@@ -502,15 +512,15 @@ def _contest_verdict(grid_row, poly_row) -> str:
             f"mean {p['hex.mean_scaled_jacobian']:.3f})")
 
 
-def _pick_folder(folder, key, taken=None) -> Path:
-    """The folder of a :data:`registry.FALLBACK_AFTER` stage for ``key``: ``folder`` or its
+def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:
+    """(folder, its cache state) of a :data:`registry.FALLBACK_AFTER` stage for ``key``: ``folder`` or its
     :data:`RUNNER_UP` twin, whichever holds it; else the one that is not ``taken`` (by the other route's
     mesh, in a comparison), ``folder`` first."""
     twin = folder.with_name(folder.name + RUNNER_UP)
-    for candidate in (folder, twin):
-        if cache.verify(candidate, key) == "fresh":
-            return candidate
-    return twin if taken == folder else folder
+    states = {candidate: cache.verify(candidate, key) for candidate in (folder, twin)}
+    fresh = [candidate for candidate, state in states.items() if state == "fresh"]
+    pick = fresh[0] if fresh else twin if taken == folder else folder
+    return pick, states[pick]
 
 
 def _failure_file(folder) -> Path:

@@ -515,3 +515,13 @@ def test_the_grid_mesher_takes_the_hex_size_or_count_asked_of_voxelize():
     assert runner.grid_follows_voxelize(own)["gridmesh"] == own["gridmesh"]  # its own setting wins
     plain = config.load(None)
     assert runner.grid_follows_voxelize(plain) is plain
+
+
+def test_a_stage_after_the_comparison_reads_the_kept_mesh(toy_contest, monkeypatch):
+    monkeypatch.setattr(registry, "ALL_STAGES", registry.ALL_STAGES + (
+        registry.Stage("d", "toy_stages", "stage_c", {"Xb": "c.Xb"}),))
+    src, out = toy_contest
+    for shift, kept in (("0.05", 0.1), ("0.5", 0.5)):  # the polycube mesh is kept, then the grid mesh
+        res = _run(src, out, ["b.offset=0.1", f"g.shift={shift}"])
+        assert res.rows[-1].name == "d" and _summary(out)["contest.kept"] == ("polycube" if kept == 0.1 else "grid")
+        assert float(cache.load_arrays(out / "04_d")["Xb"].min()) / 4 == pytest.approx(kept)
