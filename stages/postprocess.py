@@ -44,7 +44,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 26
+VERSION = 27
 
 
 @dataclass(frozen=True)
@@ -390,7 +390,13 @@ def _classify_boundary(P, Q, projector, cos_feat):
     """Kind of every point (0 = surface or interior, 1 = on a feature curve, 2 = fixed corner) and the curve graph.
 
     A hex boundary edge is a feature when its two quads meet at more than the feature angle and its
-    midpoint lies on an input feature edge (within a quarter of its length).
+    midpoint lies on an input feature edge (within a quarter of its length). A point where three or
+    more feature edges meet is a corner; the end of a chain (one feature edge) is a surface point. The
+    chain ends where the hex edges stop following an input curve, often short of where the curve ends
+    or where a polycube edge leaves it, so fixing it there pinned the worst hexes (postprocess on the
+    bench's raw meshes, min SJ: hexme_i03o 0.250 -> 0.374, i12o 0.185 -> 0.279, cinolib_cubespikes
+    0.506 -> 0.652, hexme_s16o_torus 0.523 -> 0.668; at most 0.025 lower on five others, i15o 0.216 ->
+    0.191; Hausdorff up to 0.55 % of the diagonal higher on i03o, lower on four).
     """
     nP = len(P)
     uE, pair_q = hexmesh.quad_edge_pairs(Q)  # non-manifold edges are never features
@@ -405,7 +411,7 @@ def _classify_boundary(P, Q, projector, cos_feat):
     fe = cand[np.sqrt(projector.feature_squared_distances(mid)) < 0.25 * length]
     deg = np.bincount(fe.ravel(), minlength=nP)
     kind[deg == 2] = 1
-    kind[(deg == 1) | (deg >= 3)] = 2
+    kind[deg >= 3] = 2
     curve = fe[(kind[fe] == 1).any(axis=1)]
     g = sp.csr_matrix((np.ones(len(curve)), (curve[:, 0], curve[:, 1])), shape=(nP, nP))
     return kind, ((g + g.T) > 0).astype(np.float64).tocsr()

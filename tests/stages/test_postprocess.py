@@ -368,3 +368,26 @@ def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_
     assert kept.min_scaled_jacobian < 0.1 and freed.min_scaled_jacobian > 0.3
     assert freed.inverted == 0 and freed.hausdorff_rel <= 1.05 * kept.hausdorff_rel
 
+
+
+def test_the_ends_of_a_feature_chain_are_surface_points_not_corners(box):
+    from stages import postprocess as pp
+    from stages.mesh.projection import SurfaceProjector
+
+    m, X, F = box
+    Q, _ = hexmesh.boundary_quads(m.H)
+    cos = np.cos(np.radians(35.0))
+    E = pp._input_feature_edges(X, F, cos)
+    lo, hi = X[np.unique(F)].min(axis=0), X[np.unique(F)].max(axis=0)
+    # the input's sharp edges along half of one box edge (y and z at their minimum, x up to the middle)
+    ends = X[E]
+    along = (np.abs(ends[:, :, 1] - lo[1]) < 1e-9).all(1) & (np.abs(ends[:, :, 2] - lo[2]) < 1e-9).all(1)
+    half = along & (ends[:, :, 0] <= 0.5 * (lo[0] + hi[0]) + 1e-9).all(1)
+    kind, graph = pp._classify_boundary(m.P, Q, SurfaceProjector(X, F, E[half]), cos)
+    chain = np.flatnonzero(np.asarray(graph.sum(axis=1)).ravel() > 0)
+    assert (kind == 2).sum() == 0  # no corner: two chain ends, each with one feature edge
+    assert len(chain) >= 3 and (kind[chain] == 1).sum() == len(chain) - 2
+    assert sorted(m.P[chain[kind[chain] == 0], 0]) == pytest.approx([lo[0], 0.5 * (lo[0] + hi[0]) + 0.1])
+    # with every sharp edge of the box, its eight corners are fixed and its edge points follow the curves
+    kind, _ = pp._classify_boundary(m.P, Q, SurfaceProjector(X, F, E), cos)
+    assert (kind == 2).sum() == 8 and (kind == 1).sum() > 0
