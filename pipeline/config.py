@@ -34,7 +34,7 @@ def _extra_tables():
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
                      max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3):
-    """How the run goes on when the polycube route fails.
+    """How the run goes on when the polycube route fails or its mesh is poor.
 
     Parameters
     ----------
