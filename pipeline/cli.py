@@ -148,7 +148,7 @@ def _cmd_cache(args) -> int:
     removed = 0
     for i, name in enumerate(names[start:], start=start):
         main = out / f"{i:02d}_{name}"
-        for folder in (main, main.with_name(main.name + reports.RUNNER_UP)):  # the runner-up mesh goes too
+        for folder in (main, reports.runner_up_folder(main)):  # the runner-up mesh goes too
             if folder.is_dir():
                 shutil.rmtree(folder)
                 removed += 1

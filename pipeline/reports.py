@@ -57,6 +57,16 @@ def read_fallback(out) -> dict:
 RUNNER_UP = "_runner_up"
 
 
+def runner_up_folder(folder) -> Path:
+    """The :data:`RUNNER_UP` twin of a stage folder (``08_postprocess`` -> ``08_postprocess_runner_up``)."""
+    return Path(folder).with_name(Path(folder).name + RUNNER_UP)
+
+
+def main_folder(folder) -> Path:
+    """The stage folder of a folder or of its :data:`RUNNER_UP` twin."""
+    return Path(folder).with_name(Path(folder).name.removesuffix(RUNNER_UP))
+
+
 def read_contest(out) -> dict:
     """The ``contest.*`` entries of a run folder's ``summary.json``: empty unless its polycube mesh was
     compared with the grid mesh (``contest.kept``, ``contest.reason``, ``contest.runner_up.<metric>``,

@@ -16,8 +16,6 @@ from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
 from stages.postprocess import better
 
-RUNNER_UP = reports.RUNNER_UP
-
 #: the metrics of the runner-up mesh that the summary keeps (``contest.runner_up.<metric>``)
 CONTEST_METRICS = ("hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.below_0_2",
                    "hex.hausdorff_rel")
@@ -113,7 +111,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
     A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]`` is
     compared with the grid mesh of the same tets, and the better one is kept (the other one in the
-    :data:`RUNNER_UP` folder).
+    stage's runner-up folder, :func:`reports.runner_up_folder`).
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
@@ -248,11 +246,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         poly = contest
         grid_wins = grid_row is not None and better(_quality(grid_row.metrics), _quality(poly.metrics))
         winner, loser = (grid_row, poly) if grid_wins else (poly, grid_row)
-        main = poly.folder.with_name(poly.folder.name.removesuffix(RUNNER_UP))
-        runner_up = main.with_name(main.name + RUNNER_UP)
-        if winner.folder != main:  # the kept mesh is where users and reruns look first
-            cache.swap_folders(winner.folder, main)
-        adopt(poly.name, main)
+        main = keep_in_main(poly.name, winner.folder)
+        runner_up = reports.runner_up_folder(main)
         contest_info["contest.kept"] = "grid" if grid_wins else "polycube"
         contest_info["contest.runner_up_folder"] = runner_up.name
         if grid_row is None:
@@ -275,12 +270,17 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         getattr(hooks, "contest", lambda *_: None)(contest_info)
         hooks.end(kept)
 
-    def adopt(stage_name, folder):
-        """Make the outputs of ``stage_name`` those stored in ``folder`` (the kept mesh, after a swap), for
-        the digests and arrays that later stages read."""
+    def keep_in_main(stage_name, folder) -> Path:
+        """Move the kept mesh of ``stage_name`` from ``folder`` into the stage's main folder (swapped with
+        its runner-up twin: the kept mesh is where users and reruns look first) and make it the stage's
+        outputs, for the digests and arrays that later stages read; returns the main folder."""
+        main = reports.main_folder(folder)
+        if folder != main:
+            cache.swap_folders(folder, main)
         arrays.mem = {k: v for k, v in arrays.mem.items() if not k.startswith(f"{stage_name}.")}
-        arrays.folders[stage_name] = folder
-        digests.update({f"{stage_name}.{k}": d for k, d in cache.read_manifest(folder)["outputs"].items()})
+        arrays.folders[stage_name] = main
+        digests.update({f"{stage_name}.{k}": d for k, d in cache.read_manifest(main)["outputs"].items()})
+        return main
 
     def finish(stage_name, row) -> list | None:
         """File a stage's ``row`` (computed or cached); returns the stages to run instead of the rest of
@@ -292,11 +292,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             return fall_back(StageRow(stage_name, "failed", row.wall_s, row.folder))
         if wants_contest(stage_name, row):
             return start_contest(row)
-        if row.folder.name.endswith(RUNNER_UP):  # the runner-up of an earlier comparison is this run's mesh
-            main = row.folder.with_name(row.folder.name.removesuffix(RUNNER_UP))
-            cache.swap_folders(row.folder, main)
-            adopt(stage_name, main)
-            row = dataclasses.replace(row, folder=main)
+        if row.folder != reports.main_folder(row.folder):  # an earlier comparison's runner-up is this run's mesh
+            row = dataclasses.replace(row, folder=keep_in_main(stage_name, row.folder))
         rows.append(row)
         hooks.end(row)
         return None
@@ -514,9 +511,9 @@ def _contest_verdict(grid_row, poly_row) -> str:
 
 def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:
     """(folder, its cache state) of a :data:`registry.FALLBACK_AFTER` stage for ``key``: ``folder`` or its
-    :data:`RUNNER_UP` twin, whichever holds it; else the one that is not ``taken`` (by the other route's
+    runner-up twin, whichever holds it; else the one that is not ``taken`` (by the other route's
     mesh, in a comparison), ``folder`` first."""
-    twin = folder.with_name(folder.name + RUNNER_UP)
+    twin = reports.runner_up_folder(folder)
     states = {candidate: cache.verify(candidate, key) for candidate in (folder, twin)}
     fresh = [candidate for candidate, state in states.items() if state == "fresh"]
     pick = fresh[0] if fresh else twin if taken == folder else folder

@@ -22,7 +22,7 @@ from .mesh import checks
 from .mesh.errors import StageFailedError
 from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
-from .mesh.simplices import mean_edge_length, tet_volumes
+from .mesh.simplices import face_normals, mean_edge_length, tet_volumes
 
 VERSION = 3
 
@@ -84,7 +84,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
     if size > 0:
         h = float(size)
     elif target_count > 0:
-        h = _cell_size_for(target_count, tet_volumes(X, T).sum(), _area(X, F))
+        h = _cell_size_for(target_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
     else:
         h = mean_edge_length(X, F)
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
@@ -136,10 +136,6 @@ def _cell_size_for(count, volume, area) -> float:
     roots = np.roots([float(volume), STAIRCASE_AREA * float(area), 0.0, -float(count)])
     inv_h = max(r.real for r in roots if abs(r.imag) < 1e-9 * max(abs(r), 1.0) and r.real > 0)
     return 1.0 / float(inv_h)
-
-
-def _area(X, F) -> float:
-    return 0.5 * float(np.linalg.norm(np.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]]), axis=1).sum())
 
 
 def _surface_points(P, Q, on, X, F64, *, max_distance):
