@@ -240,6 +240,11 @@ class _ProgressHooks:
                                f"{info.get('contest.runner_up.hex.min_scaled_jacobian', float('nan')):.3f}) is in "
                                f"{info['contest.runner_up_folder']}.")
 
+    def alongside(self, n_inverted):
+        if not self.quiet:
+            self.console.print(f"The polycube route's raw mesh has {n_inverted} inverted hexes; the grid route runs "
+                               "alongside on a second core, in case the run needs it (pipeline.grid_alongside).")
+
     def refine(self, name, error):
         if name in self.tasks and self.progress:
             self.progress.update(self.tasks[name], completed=1, description=f"{name} (failed: finer grid)")
@@ -282,7 +287,9 @@ def _timing_table(console, result):
         total += 0.0 if "cached" in r.status else r.wall_s
         table.add_row(r.name, r.status, f"{r.wall_s:.2f}", reports.key_metrics(r.metrics))
     hits = sum("cached" in r.status for r in result.rows)
-    table.caption = f"{hits}/{len(result.rows)} stages from cache; {total:.1f} s computed this run"
+    side = sum(r.wall_s for r in result.rows if "alongside" in r.status)
+    table.caption = f"{hits}/{len(result.rows)} stages from cache; {total:.1f} s computed this run" + (
+        f" ({side:.1f} s of it alongside, on a second core)" if side else "")
     console.print(table)
 
 

@@ -33,7 +33,8 @@ def _extra_tables():
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
-                     max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3):
+                     max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
+                     grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.
 
     Parameters
@@ -69,6 +70,13 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         Jacobian unless the two are within 0.02, then the higher mean). The other mesh stays in
         ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh is
         reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no comparison.
+    grid_alongside : bool
+        When the polycube route's mapped-back mesh has inverted hexes, the grid route (gridmesh, then
+        postprocess on its mesh) runs meanwhile in a child process on a second core, because such a
+        mesh's postprocess is slow and often ends in the fallback or the comparison anyway (7 of the 9
+        bench models with inverted hexes there); the runner then takes the grid route's stages from
+        the cache (status "computed alongside"). Unneeded, the child is stopped and its folders removed.
+        Nothing runs alongside on one core or in a daemonic process (the workers of ``hexcube bench``).
     """
 
 

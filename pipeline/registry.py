@@ -92,6 +92,10 @@ FALLBACK_AFTER = ("postprocess",)
 QUALITY_BOUNDS = {"hex.min_scaled_jacobian": ("min_polycube_sj", "min"),
                   "hex.hausdorff_rel": ("max_polycube_hausdorff", "max")}
 
+#: the metric of the polycube route's raw hex mesh whose being above 0 starts the grid route alongside the
+#: :data:`FALLBACK_AFTER` stage (``pipeline.grid_alongside``, :mod:`pipeline.alongside`)
+RAW_INVERTED = "mapback.n_inverted"
+
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6
 

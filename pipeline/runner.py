@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import cache, io, registry, report, reports
+from . import alongside, cache, io, registry, report, reports, stage_store
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
@@ -63,13 +63,6 @@ def default_out(source: str) -> Path:
     return Path("runs") / stem
 
 
-def _result_arrays(result) -> dict:
-    return {
-        f.name: getattr(result, f.name)
-        for f in dataclasses.fields(result) if f.name != "metrics" and isinstance(getattr(result, f.name), np.ndarray)
-    }
-
-
 def plan(until=None, only=None):
     """Stages to consider (all up to ``until``/``only``) and the set that may be computed."""
     stages = registry.stages()
@@ -119,20 +112,45 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     # the remembered finer ones, where its cached inputs are
     memo = "file" if not force or only is not None else None
     while True:
+        side = _Side()
         try:
             return _run(source, out, config, until=until, only=only, force=force, hooks=hooks, memo=memo,
-                        prior=prior)
+                        prior=prior, side=side)
         except _RefineTets as exc:
             write_json(Path(out) / TET_REFINEMENT_FILE, exc.memo)
             getattr(hooks, "refine_tets", lambda *_: None)(exc.memo)  # optional hook
             prior += exc.rows
             memo = exc.memo  # its count grows by one per attempt: the loop ends
+        finally:
+            side.close()
 
 
-def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunResult:
+class _Side:
+    """The grid route running alongside (:mod:`pipeline.alongside`) in one attempt of a run, if any, and
+    whether the run came to need it."""
+
+    def __init__(self):
+        self.route: alongside.GridAlongside | None = None
+        self.needed = False
+
+    def made(self, folder, key) -> bool:
+        """Whether the route stored the stage of cache ``key`` in ``folder`` in this run."""
+        return self.route is not None and self.route.made.get(str(folder)) == key
+
+    def stored(self, folder) -> bool:
+        """Whether the route stored a stage in ``folder`` in this run."""
+        return self.route is not None and str(folder) in self.route.made
+
+    def close(self):
+        """Keep what the route stored if the run needed it and it finished; else stop it and remove it."""
+        if self.route is not None and not (self.needed and self.route.finished):
+            self.route.discard()
+
+
+def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -> RunResult:
     """:func:`run` on one tet mesh (``memo``: the refinement to apply, "file" for the remembered one if it
-    fits, or None); raises :class:`_RefineTets` when the polycube route should be tried again on a finer
-    one."""
+    fits, or None; ``side``: the :class:`_Side` of this attempt); raises :class:`_RefineTets` when the
+    polycube route should be tried again on a finer one."""
     chosen, runnable = plan(until, only)
     full_run = until is None and only is None  # a full run ends with report.html
     hooks.start("input")
@@ -146,7 +164,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
     digests: dict[str, str] = {}
     rows = []
 
-    in_arrays = _result_arrays(inp)
+    in_arrays = stage_store.result_arrays(inp)
     in_digests = {k: cache.array_digest(v) for k, v in in_arrays.items()}
     key = cache.stage_key("input", INPUT_VERSION, config["input"], in_digests)
     folder = out / folder_name(0, "input")
@@ -293,7 +311,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         if wants_contest(stage_name, row):
             return start_contest(row)
         if row.folder != reports.main_folder(row.folder):  # an earlier comparison's runner-up is this run's mesh
+            alongside_made = side.stored(row.folder)  # or the grid route's, a fallback's mesh
             row = dataclasses.replace(row, folder=keep_in_main(stage_name, row.folder))
+            if alongside_made:  # the twin now holds the polycube mesh it replaced: gone, as without the child
+                shutil.rmtree(reports.runner_up_folder(row.folder), ignore_errors=True)
         rows.append(row)
         hooks.end(row)
         return None
@@ -308,7 +329,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             return False
         exc = LowQualityError(f"{stage_name}: the polycube mesh's {' and '.join(broken)}")
         measured = {m: row.metrics[m] for m in registry.QUALITY_BOUNDS if m in row.metrics}
-        _remember_failure(folder, key, exc, row.wall_s, metrics=measured)
+        stage_store.remember_failure(folder, key, exc, row.wall_s, metrics=measured)
         fallback = _fallback_info(stage_name, type(exc).__name__, str(exc))
         return True
 
@@ -328,10 +349,38 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         chain = list(registry.with_fallback(tuple(chosen)))
         return chain[[s.name for s in chain].index(registry.FALLBACK.name):]
 
+    def wants_alongside(stage_name) -> bool:
+        """Whether the grid route should start alongside the polycube mesh's ``stage_name``: its raw mesh
+        has inverted hexes, so the run will likely need the grid mesh (:mod:`pipeline.alongside`)."""
+        return (config["pipeline"]["grid_alongside"] and side.route is None and may_fall_back and fallback is None
+                and contest is None and stage_name in registry.FALLBACK_AFTER and raw_inverted() > 0)
+
+    def raw_inverted() -> float:
+        return max((float(r.metrics.get(registry.RAW_INVERTED, 0)) for r in rows), default=0.0)
+
+    def start_alongside(stage_name, folder):
+        """Start the grid route in a child process; its postprocess goes to the twin of ``folder`` (the
+        folder the polycube mesh's takes)."""
+        grid = registry.FALLBACK
+        post = next(s for s in registry.with_fallback(tuple(chosen)) if s.name == stage_name)
+        own = {arg: ref for arg, ref in post.inputs.items() if not ref.startswith(f"{grid.name}.")}
+        main = reports.main_folder(folder)
+        twin = reports.runner_up_folder(main) if folder == main else main
+        side.route = alongside.start(
+            grid, config[grid.name], {a: arrays.get(r) for a, r in grid.inputs.items()},
+            {a: digests[r] for a, r in grid.inputs.items()}, out / _folder(grid),
+            post, config[post.name], {a: arrays.get(r) for a, r in own.items()}, {a: digests[r] for a, r in own.items()},
+            [twin])
+        if side.route is not None:
+            getattr(hooks, "alongside", lambda *_: None)(int(raw_inverted()))  # optional hook
+
     index = 0
     while index < len(stages_):
         stage = stages_[index]
         index += 1
+        if side.route is not None and (contest is not None or fallback is not None):
+            side.needed = True  # the grid route's stages come now: from the child, once it is done
+            side.route.wait()
         params = config[stage.name]
         inputs = {arg: digests[ref] for arg, ref in stage.inputs.items()}
         key = cache.stage_key(stage.name, stage.version, params, inputs)
@@ -340,7 +389,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             folder, state = _pick_folder(folder, key, taken=contest.folder if contest is not None else None)
         else:
             state = cache.verify(folder, key)
-        recompute = stage.name in runnable and (force or state != "fresh")
+        made_alongside = side.made(folder, key)
+        recompute = stage.name in runnable and ((force and not made_alongside) or state != "fresh")
         can_fall_back = (may_fall_back and fallback is None and contest is None
                          and stage.name in registry.FALLBACK_REPLACES + registry.FALLBACK_AFTER)
         can_refine = (fallback is not None and refinements_left > 0 and stage.name != registry.FALLBACK.name
@@ -361,8 +411,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             man = cache.read_manifest(folder)
             arrays.folders[stage.name] = folder
             digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
-            row = StageRow(stage.name, "cached", float(reports.read_metrics(folder).get("wall_s", 0.0)),
-                           folder, reports.read_metrics(folder))
+            row = StageRow(stage.name, "computed alongside" if made_alongside else "cached",
+                           float(reports.read_metrics(folder).get("wall_s", 0.0)), folder, reports.read_metrics(folder))
             instead = finish(stage.name, row)
             if instead is not None:
                 stages_, index = instead, 0
@@ -370,7 +420,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
         if state == "corrupt":
             cache.warn_corrupt(stage.name, folder)
         can_refine_tets = tet_refinements_left > 0 and stage.name in registry.FALLBACK_REPLACES
-        known = (_known_failure(folder, key)
+        known = (stage_store.known_failure(folder, key)
                  if (can_fall_back or can_refine or can_refine_tets or contest is not None) and not force else None)
         if (known is not None and known["type"] == LowQualityError.__name__
                 and not _broken_bounds(known.get("metrics", {}), config["pipeline"])):
@@ -392,6 +442,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             else:
                 stages_, index = refine_grid(row, known["error"]), 0
             continue
+        if wants_alongside(stage.name):
+            start_alongside(stage.name, folder)
         hooks.start(stage.name)
         kwargs = {arg: arrays.get(ref) for arg, ref in stage.inputs.items()}
         t0 = time.perf_counter()
@@ -402,12 +454,12 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
             retry = refine_tets(stage.name, str(exc), [])
             if retry is not None:
                 wall = time.perf_counter() - t0
-                _remember_failure(folder, key, exc, wall)
+                stage_store.remember_failure(folder, key, exc, wall)
                 retry.rows.append(StageRow(stage.name, "failed", wall, folder))
                 raise retry from None
             if contest is not None:  # the grid route failed: the polycube mesh stays
                 wall = time.perf_counter() - t0
-                _remember_failure(folder, key, exc, wall)
+                stage_store.remember_failure(folder, key, exc, wall)
                 rows.append(StageRow(stage.name, "failed", wall, folder))
                 settle_contest(None, str(exc))
                 stages_, index = [], 0
@@ -416,12 +468,12 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
                 fallback = _fallback_info(stage.name, type(exc).__name__, str(exc))
                 wall = time.perf_counter() - t0
-                _remember_failure(folder, key, exc, wall)
+                stage_store.remember_failure(folder, key, exc, wall)
                 stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
                 continue
             if can_refine:  # e.g. hexes stay inverted in a part thinner than a grid cell: a finer grid
                 wall = time.perf_counter() - t0
-                _remember_failure(folder, key, exc, wall)
+                stage_store.remember_failure(folder, key, exc, wall)
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
@@ -430,24 +482,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior) -> RunR
                 report.write_report(out, rows=_shown(prior, rows))
             raise
         wall = time.perf_counter() - t0
-        res_arrays = _result_arrays(result)
-        out_digests = {k: cache.array_digest(v) for k, v in res_arrays.items()}
-        flat = reports.flatten(stage.name, result.metrics)
-        w = cache.StageWriter(folder)
-        try:
-            w.save_arrays(res_arrays)
-            write_json(w.tmp / "metrics.json", dict(flat, wall_s=wall))
-            writer = stage.writer()
-            if writer is not None:
-                writer(result, kwargs, w.tmp)
-            w.commit({
-                "stage": stage.name, "version": stage.version, "key": key, "params": params,
-                "inputs": inputs, "outputs": out_digests,
-                "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-            })
-        except BaseException:
-            w.abort()
-            raise
+        res_arrays, out_digests, flat = stage_store.store(stage, result, kwargs, params, key, inputs, folder, wall)
         for k, v in res_arrays.items():
             arrays.mem[f"{stage.name}.{k}"] = v
         digests.update({f"{stage.name}.{k}": d for k, d in out_digests.items()})
@@ -518,23 +553,6 @@ def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:
     fresh = [candidate for candidate, state in states.items() if state == "fresh"]
     pick = fresh[0] if fresh else twin if taken == folder else folder
     return pick, states[pick]
-
-
-def _failure_file(folder) -> Path:
-    return Path(folder).with_name(f"{Path(folder).name}.failed.json")
-
-
-def _remember_failure(folder, key, exc, wall, **extra):
-    """Record that the stage failed on the inputs and parameters of ``key`` (next to its folder), so a
-    rerun falls back at once instead of repeating a failing solve that can take minutes."""
-    write_json(_failure_file(folder), {"key": key, "type": type(exc).__name__, "error": str(exc), "wall_s": wall,
-                                       **extra})
-
-
-def _known_failure(folder, key):
-    """The recorded failure of the stage for ``key`` (see :func:`_remember_failure`), or None."""
-    data = read_json(_failure_file(folder))
-    return data if data is not None and data.get("key") == key else None
 
 
 def _tet_refinement(out, input_key, base_params, allowed):

@@ -525,3 +525,68 @@ def test_a_stage_after_the_comparison_reads_the_kept_mesh(toy_contest, monkeypat
         res = _run(src, out, ["b.offset=0.1", f"g.shift={shift}"])
         assert res.rows[-1].name == "d" and _summary(out)["contest.kept"] == ("polycube" if kept == 0.1 else "grid")
         assert float(cache.load_arrays(out / "04_d")["Xb"].min()) / 4 == pytest.approx(kept)
+
+
+@pytest.fixture
+def toy_alongside(toy_contest, monkeypatch):
+    """toy_contest whose polycube route's "raw mesh" counts b.offset inverted hexes (above 0 when set)."""
+    monkeypatch.setattr(registry, "RAW_INVERTED", "b.value")
+    return toy_contest
+
+
+def _hidden(out):
+    return [p.name for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_the_grid_route_runs_alongside_a_tangled_polycube_mesh(toy_alongside, tmp_path):
+    src, out = toy_alongside
+    overrides = ["b.offset=0.1"]  # polycube min SJ 0.1: compared with the grid mesh (0.5), which wins
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("g", "computed alongside"), ("c", "computed (runner-up)"), ("c", "computed alongside")]
+    # g and q ran in the child: this process's call counts saw only the polycube mesh's q
+    assert toy_stages.FALLBACK_CALLS["g"] == 0 and toy_stages.QUALITY_CALLS["q"] == 1
+    assert _route(out / "03_c") == 0.5 and _route(out / "03_c_runner_up") == pytest.approx(0.1)
+    summary = _summary(out)
+    inline = tmp_path / "inline"
+    _run(src, inline, overrides + ["pipeline.grid_alongside=false"])
+    assert toy_stages.FALLBACK_CALLS["g"] == 1
+    same = ("hex.min_scaled_jacobian", "contest.kept", "contest.runner_up.hex.min_scaled_jacobian", "fallback.type")
+    assert {k: summary[k] for k in same} == {k: _summary(inline)[k] for k in same}
+    rerun = _run(src, out, overrides)
+    assert [r.status for r in rerun.rows][3:] == ["cached", "cached (runner-up)", "cached"]
+    assert not _hidden(out)
+    poly = tmp_path / "poly"  # a worse grid mesh: the polycube mesh stays, the grid mesh is the runner-up
+    res = _run(src, poly, overrides + ["g.shift=0.05"])
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("g", "computed alongside (runner-up)"), ("c", "computed alongside (runner-up)"), ("c", "computed")]
+    assert _route(poly / "03_c") == pytest.approx(0.1) and _route(poly / "03_c_runner_up") == pytest.approx(0.05)
+
+
+def test_a_fallback_takes_the_grid_route_computed_alongside(toy_alongside):
+    src, out = toy_alongside
+    res = _run(src, out, ["b.offset=0.1", "pipeline.min_polycube_sj=0.2"])  # the polycube mesh is too poor
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("c", "failed"), ("g", "computed alongside"), ("c", "computed alongside")]
+    assert _route(out / "03_c") == 0.5 and not (out / "03_c_runner_up").exists()  # as without the child
+    assert _summary(out)["fallback.type"] == "LowQualityError" and toy_stages.FALLBACK_CALLS["g"] == 0
+
+
+def test_an_unneeded_grid_route_alongside_is_removed(toy_alongside):
+    src, out = toy_alongside
+    res = _run(src, out, ["b.offset=0.4"])  # above compare_grid_below: the polycube mesh is kept
+    assert [(r.name, r.status) for r in res.rows] == [("input", "computed"), ("a", "computed"), ("b", "computed"),
+                                                      ("c", "computed")]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["00_input", "01_a", "02_b", "03_c"]
+    assert _route(out / "03_c") == pytest.approx(0.4) and not _hidden(out)
+
+
+def test_nothing_runs_alongside_on_one_core(toy_alongside, monkeypatch):
+    from pipeline import alongside
+
+    monkeypatch.setattr(alongside, "cores", lambda: 1)
+    src, out = toy_alongside
+    res = _run(src, out, ["b.offset=0.1"])
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("g", "computed"), ("c", "computed (runner-up)"), ("c", "computed")]
+    assert toy_stages.FALLBACK_CALLS["g"] == 1 and _route(out / "03_c") == 0.5

@@ -1,0 +1,137 @@
+"""The grid route (gridmesh, then postprocess on its mesh) in a child process, alongside the polycube
+mesh's postprocess.
+
+A mapped-back polycube mesh with inverted hexes makes postprocess slow (fold release, untangling) and
+often ends on the grid route anyway: a fallback, or the comparison of ``pipeline.compare_grid_below``
+(of the 9 bench models whose mapped-back mesh had inverted hexes, 7 needed the grid mesh). With a second
+core, the grid route then runs meanwhile and stores its stages where the runner looks for them (the
+postprocess one in the runner-up folder, the one the polycube mesh does not take), so the runner finds
+them in the cache. When neither a fallback nor a comparison comes, the child is stopped and what it
+wrote is removed.
+
+The child is forked (it inherits the arrays and the compiled loops). Where no child can be forked (one
+core, no ``fork``, or a daemonic process such as a dask worker of ``hexcube bench``), nothing runs
+alongside and the runner computes the grid route when it needs it, as without this module.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import shutil
+import time
+from pathlib import Path
+
+from . import cache, stage_store
+from stages.mesh.errors import HexcubeError
+
+
+def cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class GridAlongside:
+    """A child process computing the grid route; see :func:`start`."""
+
+    def __init__(self, process, queue, folders):
+        self._process, self._queue, self._folders = process, queue, folders
+        self.made: dict[str, str] = {}  # folder -> cache key of what the child stored (after :meth:`wait`)
+        self.wall_s = 0.0  # the child's wall time (after :meth:`wait`)
+        self._t0 = time.perf_counter()
+
+    @property
+    def finished(self) -> bool:
+        """Whether :meth:`wait` (or :meth:`discard`) has collected the child."""
+        return self._process is None
+
+    def wait(self):
+        """Wait for the child to finish, then read what it stored (idempotent)."""
+        if self._process is None:
+            return
+        self._process.join()
+        self.wall_s = time.perf_counter() - self._t0
+        self._collect()
+        self._process = None
+
+    def discard(self):
+        """Stop the child if it still runs and remove the folders it stored and its temporary ones."""
+        if self._process is not None:
+            self._process.terminate()
+            self._process.join()
+            self._collect()
+            self._process = None
+        for folder in self._folders:
+            if str(folder) in self.made:
+                shutil.rmtree(folder, ignore_errors=True)
+            for tmp in Path(folder).parent.glob(f".{Path(folder).name}.*"):  # an interrupted write
+                shutil.rmtree(tmp, ignore_errors=True)
+        self.made = {}
+
+    def _collect(self):
+        while not self._queue.empty():
+            folder, key = self._queue.get()
+            self.made[folder] = key
+
+
+def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs, post_inputs,
+          post_folders) -> GridAlongside | None:
+    """Start the grid route in a child process, or return None where none can run (see the module).
+
+    ``grid`` (registry.FALLBACK) runs on ``grid_kwargs`` (input digests ``grid_inputs``) into
+    ``grid_folder`` unless it is cached there; ``post`` (the postprocess stage reading the grid mesh,
+    :func:`registry.with_fallback`) then runs on its mesh and ``post_kwargs`` (its other inputs,
+    ``post_inputs`` their digests) into ``post_folders[0]``, unless one of ``post_folders`` holds it.
+    A :class:`stages.mesh.errors.HexcubeError` of either stage is remembered next to its folder
+    (:func:`stage_store.remember_failure`), as the runner does.
+    """
+    if cores() < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.SimpleQueue()
+    args = (queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
+            post_inputs, post_folders)
+    process = ctx.Process(target=_grid_route, args=args, name="hexcube-grid-alongside", daemon=True)
+    try:
+        process.start()
+    except AssertionError:  # "daemonic processes are not allowed to have children"
+        return None
+    return GridAlongside(process, queue, [Path(grid_folder), Path(post_folders[0])])
+
+
+def _grid_route(queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
+                post_inputs, post_folders):
+    """The child: both stages, each stored (or its failure remembered) as the runner would."""
+    grid_key = cache.stage_key(grid.name, grid.version, grid_params, grid_inputs)
+    if cache.verify(grid_folder, grid_key) == "fresh":
+        mesh = cache.load_arrays(grid_folder)
+        digests = cache.read_manifest(grid_folder)["outputs"]
+    else:
+        done = _compute(queue, grid, grid_kwargs, grid_params, grid_key, grid_inputs, grid_folder)
+        if done is None:
+            return
+        mesh, digests = done
+    prefix = f"{grid.name}."
+    for arg, ref in post.inputs.items():
+        if ref.startswith(prefix):
+            post_kwargs[arg], post_inputs[arg] = mesh[ref[len(prefix):]], digests[ref[len(prefix):]]
+    post_key = cache.stage_key(post.name, post.version, post_params, post_inputs)
+    if any(cache.verify(folder, post_key) == "fresh" for folder in post_folders):
+        return
+    _compute(queue, post, post_kwargs, post_params, post_key, post_inputs, post_folders[0])
+
+
+def _compute(queue, stage, kwargs, params, key, inputs, folder):
+    """Run and store one stage; returns (arrays, digests), or None when it failed (remembered)."""
+    t0 = time.perf_counter()
+    try:
+        result = stage.func(**kwargs, **params)
+    except HexcubeError as exc:
+        stage_store.remember_failure(folder, key, exc, time.perf_counter() - t0)
+        return None
+    arrays, digests, _ = stage_store.store(stage, result, kwargs, params, key, inputs, folder,
+                                           time.perf_counter() - t0)
+    queue.put((str(folder), key))
+    return arrays, digests
