@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import shutil
+import signal
 import time
 from pathlib import Path
 
@@ -104,6 +105,7 @@ def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_p
 def _grid_route(queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
                 post_inputs, post_folders):
     """The child: both stages, each stored (or its failure remembered) as the runner would."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the child
     grid_key = cache.stage_key(grid.name, grid.version, grid_params, grid_inputs)
     if cache.verify(grid_folder, grid_key) == "fresh":
         mesh = cache.load_arrays(grid_folder)
