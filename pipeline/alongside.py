@@ -37,11 +37,10 @@ def cores() -> int:
 class GridAlongside:
     """A child process computing the grid route; see :func:`start`."""
 
-    def __init__(self, process, queue, folders):
-        self._process, self._queue, self._folders = process, queue, folders
+    def __init__(self, process, before):
+        self._process = process
+        self._before = before  # folder -> the cache key it held before the child started (or None)
         self.made: dict[str, str] = {}  # folder -> cache key of what the child stored (after :meth:`wait`)
-        self.wall_s = 0.0  # the child's wall time (after :meth:`wait`)
-        self._t0 = time.perf_counter()
 
     @property
     def finished(self) -> bool:
@@ -53,7 +52,6 @@ class GridAlongside:
         if self._process is None:
             return
         self._process.join()
-        self.wall_s = time.perf_counter() - self._t0
         self._collect()
         self._process = None
 
@@ -64,7 +62,7 @@ class GridAlongside:
             self._process.join()
             self._collect()
             self._process = None
-        for folder in self._folders:
+        for folder in map(Path, self._before):
             if str(folder) in self.made:
                 shutil.rmtree(folder, ignore_errors=True)
             for tmp in Path(folder).parent.glob(f".{Path(folder).name}.*"):  # an interrupted write
@@ -72,9 +70,17 @@ class GridAlongside:
         self.made = {}
 
     def _collect(self):
-        while not self._queue.empty():
-            folder, key = self._queue.get()
-            self.made[folder] = key
+        """What the child stored: the folders whose manifest changed (read from the folders themselves, so
+        a child stopped right after a commit is seen too)."""
+        for folder, before in self._before.items():
+            key = _key(folder)
+            if key is not None and key != before:
+                self.made[folder] = key
+
+
+def _key(folder):
+    manifest = cache.read_manifest(folder)
+    return None if manifest is None else manifest.get("key")
 
 
 def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs, post_inputs,
@@ -91,18 +97,18 @@ def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_p
     if cores() < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return None
     ctx = multiprocessing.get_context("fork")
-    queue = ctx.SimpleQueue()
-    args = (queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
+    args = (grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
             post_inputs, post_folders)
     process = ctx.Process(target=_grid_route, args=args, name="hexcube-grid-alongside", daemon=True)
+    before = {str(folder): _key(folder) for folder in (grid_folder, post_folders[0])}
     try:
         process.start()
     except AssertionError:  # "daemonic processes are not allowed to have children"
         return None
-    return GridAlongside(process, queue, [Path(grid_folder), Path(post_folders[0])])
+    return GridAlongside(process, before)
 
 
-def _grid_route(queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
+def _grid_route(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
                 post_inputs, post_folders):
     """The child: both stages, each stored (or its failure remembered) as the runner would."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the child
@@ -111,7 +117,7 @@ def _grid_route(queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder,
         mesh = cache.load_arrays(grid_folder)
         digests = cache.read_manifest(grid_folder)["outputs"]
     else:
-        done = _compute(queue, grid, grid_kwargs, grid_params, grid_key, grid_inputs, grid_folder)
+        done = _compute(grid, grid_kwargs, grid_params, grid_key, grid_inputs, grid_folder)
         if done is None:
             return
         mesh, digests = done
@@ -122,10 +128,10 @@ def _grid_route(queue, grid, grid_params, grid_kwargs, grid_inputs, grid_folder,
     post_key = cache.stage_key(post.name, post.version, post_params, post_inputs)
     if any(cache.verify(folder, post_key) == "fresh" for folder in post_folders):
         return
-    _compute(queue, post, post_kwargs, post_params, post_key, post_inputs, post_folders[0])
+    _compute(post, post_kwargs, post_params, post_key, post_inputs, post_folders[0])
 
 
-def _compute(queue, stage, kwargs, params, key, inputs, folder):
+def _compute(stage, kwargs, params, key, inputs, folder):
     """Run and store one stage; returns (arrays, digests), or None when it failed (remembered)."""
     t0 = time.perf_counter()
     try:
@@ -135,5 +141,4 @@ def _compute(queue, stage, kwargs, params, key, inputs, folder):
         return None
     arrays, digests, _ = stage_store.store(stage, result, kwargs, params, key, inputs, folder,
                                            time.perf_counter() - t0)
-    queue.put((str(folder), key))
     return arrays, digests
