@@ -64,7 +64,7 @@ ALL_STAGES = (
           {"iterations": (0, 1000)}),
     Stage("voxelize", "stages.voxelize", "voxelize",
           {"Xp": "polycube.Xp", "T": "polycube.T", "F": "polycube.F", "L": "polycube.L"},
-          {"size": POS, "target_count": (0, None)}),
+          {"size": POS, "target_count": (0, None), "min_count": (0, None)}),
     Stage("mapback", "stages.mapback", "mapback",
           {"X": "polycube.X", "T": "polycube.T", "point_tet": "voxelize.point_tet",
            "point_bary": "voxelize.point_bary", "H": "voxelize.H"}),
@@ -79,8 +79,8 @@ ALL_STAGES = (
 #: (``[pipeline] fallback = "grid"``); its outputs P, H replace mapback's as the postprocess inputs
 FALLBACK = Stage("gridmesh", "stages.gridmesh", "gridmesh",
                  {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F"},
-                 {"size": POS, "target_count": (0, None), "depth": (-1.0, 1.0), "layer": (0.0, 1.0),
-                  "max_cells": (1, None)})
+                 {"size": POS, "target_count": (0, None), "min_count": (0, None), "depth": (-1.0, 1.0),
+                  "layer": (0.0, 1.0), "max_cells": (1, None)})
 FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 
 #: stages after the replaced ones whose failure on the polycube route's mesh hands over to the grid mesher
@@ -101,6 +101,10 @@ GRID_REFINEMENT = 0.6
 
 #: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
 REFINED_PARAMS = ("size", "target_count")
+
+#: the hex size parameters that the grid mesher takes from voxelize when it sets none of them
+#: (:func:`pipeline.runner.grid_follows_voxelize`)
+SIZE_PARAMS = REFINED_PARAMS + ("min_count",)
 
 
 def refine_fallback(params: dict, metrics: dict) -> dict:

@@ -520,15 +520,16 @@ def _broken_bounds(metrics, options) -> list[str]:
 
 
 def grid_follows_voxelize(config) -> dict:
-    """``config`` with the grid mesher's cell size or count taken from voxelize's when the grid mesher
-    sets neither and voxelize sets one: the hex size or count a run asks for holds for whichever mesher
-    makes its mesh (the fallback, or the grid mesh a poor polycube mesh is compared with)."""
+    """``config`` with the grid mesher's cell size, count and minimum count taken from voxelize's when the
+    grid mesher sets none of them (:data:`registry.SIZE_PARAMS`) and voxelize sets one: the hex size or
+    count a run asks for holds for whichever mesher makes its mesh (the fallback, or the grid mesh a
+    poor polycube mesh is compared with)."""
     grid, vox = config.get(registry.FALLBACK.name), config.get("voxelize")
-    if grid is None or vox is None or any(grid.get(k, 0) > 0 for k in registry.REFINED_PARAMS):
+    if grid is None or vox is None or any(grid.get(k, 0) > 0 for k in registry.SIZE_PARAMS):
         return config
-    if not any(vox.get(k, 0) > 0 for k in registry.REFINED_PARAMS):
+    if not any(vox.get(k, 0) > 0 for k in registry.SIZE_PARAMS):
         return config
-    return {**config, registry.FALLBACK.name: dict(grid, **{k: vox.get(k, 0) for k in registry.REFINED_PARAMS})}
+    return {**config, registry.FALLBACK.name: dict(grid, **{k: vox.get(k, 0) for k in registry.SIZE_PARAMS})}
 
 
 def _quality(metrics) -> SimpleNamespace:

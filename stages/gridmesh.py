@@ -24,7 +24,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import face_normals, mean_edge_length, tet_volumes
 
-VERSION = 3
+VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -46,8 +46,8 @@ class GridResult:
     metrics: GridMetrics
 
 
-def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float = 0.0, layer: float = 0.3,
-             max_cells: int = 20_000_000) -> GridResult:
+def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: int = 0, depth: float = 0.0,
+             layer: float = 0.3, max_cells: int = 20_000_000) -> GridResult:
     """All-hex mesh of the volume bounded by F from a regular grid plus one padding layer.
 
     Parameters
@@ -60,6 +60,10 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
         vol / h^3 + 1.5 area / h^2 = N (the staircase boundary has about 1.5 x the area of a surface
         whose normals point every way, and each of its quads gets a padding hex); with neither, h = the
         mean boundary edge length (as the voxelize stage does for a polycube).
+    min_count : int
+        With neither ``size`` nor ``target_count``, h is made smaller where the mean boundary edge
+        length gives fewer than about this many hexes (padding included), as voxelize's ``min_count``
+        (which a run passes on when the grid mesher sets none of the three); 0: the edge length.
     depth : float
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float
@@ -87,6 +91,8 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, depth: float 
         h = _cell_size_for(target_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
     else:
         h = mean_edge_length(X, F)
+        if min_count > 0:
+            h = min(h, _cell_size_for(min_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum()))
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
     n = np.ceil((hi - lo) / h).astype(np.int64) + 1
     if np.prod(n) > max_cells:

@@ -18,7 +18,7 @@ from .mesh.errors import StageFailedError, first
 from .mesh.hex_quality import HEX_CORNERS
 from .mesh.simplices import mean_edge_length, tet_volumes
 
-VERSION = 1
+VERSION = 2
 
 #: a lattice point is located by a query moved this far (cell units) towards the centre of one of its
 #: cells, which lies strictly inside the polycube; its barycentric coordinates are then taken exactly.
@@ -58,6 +58,7 @@ def voxelize(
     *,
     size: float = 0.0,
     target_count: int = 0,
+    min_count: int = 5000,
     quantization: Literal["round", "milp"] = "round",
     plane_tol: float = 1e-6,
     max_cells: int = 50_000_000,
@@ -78,6 +79,17 @@ def voxelize(
         Hex size h in Xp units (used when > 0).
     target_count : int
         Approximate number of hexes N when ``size`` is 0: h = (vol(Xp) / N)^(1/3).
+    min_count : int
+        With neither ``size`` nor ``target_count``, h is the mean boundary edge length of Xp, or smaller
+        where that gives fewer than about this many hexes (before padding): h = min(edge,
+        (vol(Xp) / min_count)^(1/3)); 0: the edge length. A mesh of a few hundred hexes cannot follow a
+        model's curves and features, and its padding layer is most of it (bench models meshed from
+        their cached polycubes at 5 000 instead of 700-2 300 hexes: mean SJ hexme_s16o_torus 0.805 ->
+        0.912, i01o 0.879 -> 0.916, i11o 0.866 -> 0.914, i25o 0.889 -> 0.939, cinolib_cubespikes
+        0.931 -> 0.953; Hausdorff i03o 2.5 % -> 1.0 %, i11o 2.3 % -> 0.8 %, s16o 1.9 % -> 0.4 %;
+        min SJ i03o 0.374 -> 0.410, i11o 0.325 -> 0.417, but s16o 0.668 -> 0.558, i25o 0.531 -> 0.485,
+        cubespikes 0.652 -> 0.624; cinolib_torus's polycube mesh fell below
+        ``pipeline.compare_grid_below``, 0.681 / 0.881 -> its grid mesh's 0.557 / 0.882).
     quantization : {'round', 'milp'}
         'round': round plane coordinates to the nearest integer and solve the MILP only if rounding
         brings two planes joined by a tet closer than 1 cell (reported in ``quantization_method``);
@@ -104,7 +116,8 @@ def voxelize(
     Notes
     -----
     With neither ``size`` nor ``target_count`` given, h = the mean boundary edge length of Xp (the
-    polycube is close to isometric, so hexes are about as large as the input's triangles; §7 default).
+    polycube is close to isometric, so hexes are about as large as the input's triangles; §7 default),
+    made smaller for ``min_count``.
     """
     if quantization not in ("round", "milp"):
         raise ValueError(f"quantization must be one of 'round', 'milp', got {quantization!r}.")
@@ -120,7 +133,7 @@ def voxelize(
     elif target_count > 0:
         h = (vol / target_count) ** (1.0 / 3.0)
     else:
-        h = ell
+        h = min(ell, (vol / min_count) ** (1.0 / 3.0)) if min_count > 0 else ell
     lay = quantize.layout(Xp, T, F, L, h, method=quantization, tol=plane_tol * ell)
     return _voxelize(lay, T, h, quantization, max_cells)
 

@@ -513,7 +513,9 @@ def test_the_grid_mesher_takes_the_hex_size_or_count_asked_of_voxelize():
     assert sized["size"] == 0.02 and sized["target_count"] == 0
     own = config.load(None, ["voxelize.target_count=10000", "gridmesh.size=0.05"])
     assert runner.grid_follows_voxelize(own)["gridmesh"] == own["gridmesh"]  # its own setting wins
-    plain = config.load(None)
+    floor = runner.grid_follows_voxelize(config.load(None))["gridmesh"]  # voxelize's default minimum count
+    assert floor["min_count"] == config.load(None)["voxelize"]["min_count"] > 0 and floor["size"] == 0
+    plain = config.load(None, ["voxelize.min_count=0"])
     assert runner.grid_follows_voxelize(plain) is plain
 
 

@@ -54,12 +54,15 @@ def test_target_count_sets_the_size():
     assert v.metrics.n_hex == 125
 
 
-def test_default_size_is_the_mean_boundary_edge():
+def test_default_size_is_the_mean_boundary_edge_unless_that_gives_too_few_hexes():
     V, F = shapes.box((1.0, 1.0, 1.0), edge=0.25)
     r, L = own_polycube(V, F)
-    v = voxelize(r.X, r.T, r.F, L)
     from stages.mesh.simplices import mean_edge_length
+    v = voxelize(r.X, r.T, r.F, L, min_count=0)
     assert v.metrics.h == pytest.approx(mean_edge_length(r.X, r.F))
+    assert voxelize(r.X, r.T, r.F, L, min_count=10).metrics.h == pytest.approx(mean_edge_length(r.X, r.F))
+    floor = voxelize(r.X, r.T, r.F, L)  # the unit box at edge 0.25 has about 64 cells: the minimum count decides
+    assert floor.metrics.h == pytest.approx(5000 ** (-1 / 3)) and 0.8 * 5000 <= floor.metrics.n_hex <= 1.2 * 5000
 
 
 def test_thin_plate_keeps_one_cell_of_thickness():
