@@ -29,7 +29,7 @@ from .mesh.simplices import face_normals
 
 def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
                            iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6,
-                           projector=None):
+                           max_slide: float = 4.0, projector=None):
     """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
 
     Parameters
@@ -45,6 +45,10 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         volume / edge^2); 0 lets them go as far as the untangler takes them.
     stuck_rounds : int, eps rounds of the first, fixed-boundary untangling when an inverted hex corner
         has boundary points only (no interior move can turn it: the slides must).
+    max_slide : float, a slide that takes a point further than this x the hex edge from its start is
+        no result and ends the slides: the slides of the benchmark's tangled polycube meshes move points 2.3 edges at most,
+        but one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88 points 12 edges off the
+        surface (the mesh's Hausdorff distance 15 % of the bbox diagonal) and called it untangled.
     projector : SurfaceProjector, optional, of (X, F, feature_edges) when the caller has one (its AABB
         trees are then not built again).
 
@@ -102,6 +106,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
                            prox_center=center, ftol=ut.HEX_FTOL, valid_rounds=ut.HEX_VALID_ROUNDS,
                            sigma_min=ut.FAST_SIGMA_MIN).X
+        if np.linalg.norm(slid[ids] - P1[ids], axis=1).max() > max_slide * edge:
+            break  # flung off the surface: neither a result nor a start for the next slide
         n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))
         if n_slid_bad <= best_bad:  # ties: the later slide, closer to the surface
             best, best_bad, best_slide = slid, n_slid_bad, ids

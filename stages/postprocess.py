@@ -44,7 +44,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 27
+VERSION = 28
 
 
 @dataclass(frozen=True)

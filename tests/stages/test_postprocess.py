@@ -264,6 +264,9 @@ def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
     assert (scaled_jacobian(free, m.H) > 0).all()
     moved_free = np.linalg.norm(free[on] - P[on], axis=1)
     assert moved.max() < h and moved.sum() < 0.5 * moved_free.sum()
+    # a slide that goes further than max_slide edges is no result: the boundary stays, the fold too
+    held, n_held = release_boundary_folds(P, m.H, X, F, proximal=0.0, max_slide=0.5 * moved_free.max() / h)
+    assert n_held == 0 and np.array_equal(held[on], P[on]) and (scaled_jacobian(held, m.H) <= 0).any()
 
 
 def test_a_proximal_term_holds_the_variables_near_its_centre():
