@@ -3,7 +3,7 @@ mesh's postprocess.
 
 A mapped-back polycube mesh with inverted hexes makes postprocess slow (fold release, untangling) and
 often ends on the grid route anyway: a fallback, or the comparison of ``pipeline.compare_grid_below``
-(of the 9 bench models whose mapped-back mesh had inverted hexes, 7 needed the grid mesh). With a second
+(of the 13 bench models whose mapped-back mesh had inverted hexes, 7 needed the grid mesh). With a second
 core, the grid route then runs meanwhile and stores its stages where the runner looks for them (the
 postprocess one in the runner-up folder, the one the polycube mesh does not take), so the runner finds
 them in the cache. When neither a fallback nor a comparison comes, the child is stopped and what it

@@ -73,7 +73,7 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     grid_alongside : bool
         When the polycube route's mapped-back mesh has inverted hexes, the grid route (gridmesh, then
         postprocess on its mesh) runs meanwhile in a child process on a second core, because such a
-        mesh's postprocess is slow and often ends in the fallback or the comparison anyway (7 of the 9
+        mesh's postprocess is slow and often ends in the fallback or the comparison anyway (7 of the 13
         bench models with inverted hexes there); the runner then takes the grid route's stages from
         the cache (status "computed alongside"). Unneeded, the child is stopped and its folders removed.
         Nothing runs alongside on one core or in a daemonic process (the workers of ``hexcube bench``).

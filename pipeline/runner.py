@@ -371,8 +371,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         side.route = alongside.start(
             grid, config[grid.name], {a: arrays.get(r) for a, r in grid.inputs.items()},
             {a: digests[r] for a, r in grid.inputs.items()}, out / _folder(grid),
-            post, config[post.name], {a: arrays.get(r) for a, r in own.items()}, {a: digests[r] for a, r in own.items()},
-            [twin])
+            post, config[post.name], {a: arrays.get(r) for a, r in own.items()},
+            {a: digests[r] for a, r in own.items()}, [twin])
         if side.route is not None:
             getattr(hooks, "alongside", lambda *_: None)(int(raw_inverted()))  # optional hook
 

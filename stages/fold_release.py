@@ -46,9 +46,9 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     stuck_rounds : int, eps rounds of the first, fixed-boundary untangling when an inverted hex corner
         has boundary points only (no interior move can turn it: the slides must).
     max_slide : float, a slide that takes a point further than this x the hex edge from its start is
-        no result and ends the slides: the slides of the benchmark's tangled polycube meshes move points 2.3 edges at most,
-        but one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88 points 12 edges off the
-        surface (the mesh's Hausdorff distance 15 % of the bbox diagonal) and called it untangled.
+        no result and ends the slides. The slides of the benchmark's tangled polycube meshes move
+        points 2.3 edges at most; one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88
+        points 12 edges off the surface (Hausdorff 15 % of the bbox diagonal) and called it untangled.
     projector : SurfaceProjector, optional, of (X, F, feature_edges) when the caller has one (its AABB
         trees are then not built again).
 

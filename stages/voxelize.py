@@ -88,8 +88,7 @@ def voxelize(
         0.912, i01o 0.879 -> 0.916, i11o 0.866 -> 0.914, i25o 0.889 -> 0.939, cinolib_cubespikes
         0.931 -> 0.953; Hausdorff i03o 2.5 % -> 1.0 %, i11o 2.3 % -> 0.8 %, s16o 1.9 % -> 0.4 %;
         min SJ i03o 0.374 -> 0.410, i11o 0.325 -> 0.417, but s16o 0.668 -> 0.558, i25o 0.531 -> 0.485,
-        cubespikes 0.652 -> 0.624; cinolib_torus's polycube mesh fell below
-        ``pipeline.compare_grid_below``, 0.681 / 0.881 -> its grid mesh's 0.557 / 0.882).
+        cubespikes 0.652 -> 0.624).
     quantization : {'round', 'milp'}
         'round': round plane coordinates to the nearest integer and solve the MILP only if rounding
         brings two planes joined by a tet closer than 1 cell (reported in ``quantization_method``);
