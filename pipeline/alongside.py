@@ -65,7 +65,7 @@ class GridAlongside:
         for folder in map(Path, self._before):
             if str(folder) in self.made:
                 shutil.rmtree(folder, ignore_errors=True)
-            for tmp in Path(folder).parent.glob(f".{Path(folder).name}.*"):  # an interrupted write
+            for tmp in folder.parent.glob(f".{folder.name}.*"):  # an interrupted write
                 shutil.rmtree(tmp, ignore_errors=True)
         self.made = {}
 
@@ -84,13 +84,13 @@ def _key(folder):
 
 
 def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs, post_inputs,
-          post_folders) -> GridAlongside | None:
+          post_folder) -> GridAlongside | None:
     """Start the grid route in a child process, or return None where none can run (see the module).
 
     ``grid`` (registry.FALLBACK) runs on ``grid_kwargs`` (input digests ``grid_inputs``) into
     ``grid_folder`` unless it is cached there; ``post`` (the postprocess stage reading the grid mesh,
     :func:`registry.with_fallback`) then runs on its mesh and ``post_kwargs`` (its other inputs,
-    ``post_inputs`` their digests) into ``post_folders[0]``, unless one of ``post_folders`` holds it.
+    ``post_inputs`` their digests) into ``post_folder``, unless it holds it already.
     A :class:`stages.mesh.errors.HexcubeError` of either stage is remembered next to its folder
     (:func:`stage_store.remember_failure`), as the runner does.
     """
@@ -98,9 +98,9 @@ def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_p
         return None
     ctx = multiprocessing.get_context("fork")
     args = (grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
-            post_inputs, post_folders)
+            post_inputs, post_folder)
     process = ctx.Process(target=_grid_route, args=args, name="hexcube-grid-alongside", daemon=True)
-    before = {str(folder): _key(folder) for folder in (grid_folder, post_folders[0])}
+    before = {str(folder): _key(folder) for folder in (grid_folder, post_folder)}
     try:
         process.start()
     except AssertionError:  # "daemonic processes are not allowed to have children"
@@ -109,7 +109,7 @@ def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_p
 
 
 def _grid_route(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
-                post_inputs, post_folders):
+                post_inputs, post_folder):
     """The child: both stages, each stored (or its failure remembered) as the runner would."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the child
     grid_key = cache.stage_key(grid.name, grid.version, grid_params, grid_inputs)
@@ -126,9 +126,8 @@ def _grid_route(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, 
         if ref.startswith(prefix):
             post_kwargs[arg], post_inputs[arg] = mesh[ref[len(prefix):]], digests[ref[len(prefix):]]
     post_key = cache.stage_key(post.name, post.version, post_params, post_inputs)
-    if any(cache.verify(folder, post_key) == "fresh" for folder in post_folders):
-        return
-    _compute(post, post_kwargs, post_params, post_key, post_inputs, post_folders[0])
+    if cache.verify(post_folder, post_key) != "fresh":
+        _compute(post, post_kwargs, post_params, post_key, post_inputs, post_folder)
 
 
 def _compute(stage, kwargs, params, key, inputs, folder):

@@ -139,10 +139,6 @@ class _Side:
         """Whether the route stored the stage of cache ``key`` in ``folder`` in this run."""
         return self.route is not None and self.route.made.get(str(folder)) == key
 
-    def stored(self, folder) -> bool:
-        """Whether the route stored a stage in ``folder`` in this run."""
-        return self.route is not None and str(folder) in self.route.made
-
     def close(self):
         """Keep what the route stored if the run needed it and it finished; else stop it and remove it."""
         if self.route is not None and not (self.needed and self.route.finished):
@@ -313,7 +309,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         if wants_contest(stage_name, row):
             return start_contest(row)
         if row.folder != reports.main_folder(row.folder):  # an earlier comparison's runner-up is this run's mesh
-            alongside_made = side.stored(row.folder)  # or the grid route's, a fallback's mesh
+            alongside_made = side.made(row.folder, key)  # or the grid route's, a fallback's mesh
             row = dataclasses.replace(row, folder=keep_in_main(stage_name, row.folder))
             if alongside_made:  # the twin now holds the polycube mesh it replaced: gone, as without the child
                 shutil.rmtree(reports.runner_up_folder(row.folder), ignore_errors=True)
@@ -372,7 +368,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             grid, config[grid.name], {a: arrays.get(r) for a, r in grid.inputs.items()},
             {a: digests[r] for a, r in grid.inputs.items()}, out / _folder(grid),
             post, config[post.name], {a: arrays.get(r) for a, r in own.items()},
-            {a: digests[r] for a, r in own.items()}, [twin])
+            {a: digests[r] for a, r in own.items()}, twin)
         if side.route is not None:
             getattr(hooks, "alongside", lambda *_: None)(int(raw_inverted()))  # optional hook
 

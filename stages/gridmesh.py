@@ -85,14 +85,17 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     X = checks.as_points(X, name="X")
     T = checks.as_simplices(T, 4, len(X), name="T")
     F = checks.as_simplices(F, 3, len(X), name="F")
+    def size_for(count):
+        return _cell_size_for(count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
+
     if size > 0:
         h = float(size)
     elif target_count > 0:
-        h = _cell_size_for(target_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
+        h = size_for(target_count)
     else:
         h = mean_edge_length(X, F)
         if min_count > 0:
-            h = min(h, _cell_size_for(min_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum()))
+            h = min(h, size_for(min_count))
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
     n = np.ceil((hi - lo) / h).astype(np.int64) + 1
     if np.prod(n) > max_cells:
