@@ -23,7 +23,7 @@ from .mesh.labeling_graph import charts, labeling_graph
 from .mesh.simplices import (deformation_gradients, face_normals, gradient_rhs, mean_edge_length,
                              singular_values, stiffness, tet_gradients)
 
-VERSION = 8
+VERSION = 9
 
 #: a local untangling pass whose energy held more than this fraction of the tets counts as the whole-mesh
 #: pass: the kitten at 10 k hexes, 321 fold-overs spread over the model, had 81 % of them in its local pass
@@ -54,7 +54,7 @@ class PolycubeMetrics:
     n_split_edges: int                 # edges split before solving (tied edges and forced-flat tets)
     n_tied_edges_left: int             # tied edges still present after splitting (should be 0)
     n_flat_split_edges: int            # edges split because a tet was forced flat by the plane classes
-    n_centroids: int                   # forced-flat tets refined by inserting their centroid
+    n_face_splits: int                 # forced-flat tets refined by splitting an interior face
     n_flat_tets_left: int              # forced-flat tets still present after refinement (should be 0)
     n_frozen_tets_split: int           # tets/faces with every coordinate fixed while untangling and (nearly)
                                        # degenerate at the straightened start, refined before solving
@@ -90,7 +90,7 @@ def polycube(X, T, F, L, Y, L_input=None, *, iterations: int = 10, split_tied: b
     iterations : int, ARAP local/global iterations.
     split_tied : bool, split tied edges first (§2.0); without it flattened tets are left to the untangler.
     split_flat : bool, refine forced-flat tets (volume identically zero under the plane classes, e.g.
-        two vertices on one polycube edge line and two on a parallel one) by edge splits or centroids.
+        two vertices on one polycube edge line and two on a parallel one) by edge or face splits.
     untangle : bool, run the elliptic untangler when the ARAP result has fold-overs.
     max_untangle_rounds, untangle_iterations : int, eps rounds and L-BFGS iterations per round.
     untangle_theta : float, volume-term weight of the elliptic energy.
@@ -275,16 +275,16 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
     iterations as the untangler's start (a retry after refinement: the attempt's few folds are all
     that is left to undo, and ARAP from Y would recreate the hundreds it had already undone)."""
     ell = mean_edge_length(X, F)
-    n_split, n_frozen, n_flat, n_cent = 0, 0, 0, 0
+    n_split, n_frozen, n_flat, n_faces = 0, 0, 0, 0
     attributes = (Y,) if warm is None else (Y, warm)
     for _ in range(4):
         ref = refine.refine_for_polycube(X, T, F, L, attributes=attributes, split_tied=split_tied,
                                          split_flat=split_flat)
         res = ref.mesh
         X, T, F, L, attributes = res.X, res.T, res.F, res.L, res.attributes
-        n_split += res.n_split - ref.n_centroids
+        n_split += res.n_split - ref.n_face_splits
         n_flat += ref.n_flat_split
-        n_cent += ref.n_centroids
+        n_faces += ref.n_face_splits
         if not (untangle and split_flat):
             break
         frozen, frozen_faces = _frozen_tets(X, T, F, L, attributes[0])
@@ -363,7 +363,7 @@ def _polycube(X, T, F, L, Y, iterations, split_tied, split_flat, untangle, max_r
         n_split_edges=int(n_split),
         n_tied_edges_left=int(ref.n_tied_left),
         n_flat_split_edges=int(n_flat),
-        n_centroids=int(n_cent),
+        n_face_splits=int(n_faces),
         n_flat_tets_left=int(ref.n_flat_left),
         n_frozen_tets_split=int(n_frozen),
         refine_retries_used=0,

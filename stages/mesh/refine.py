@@ -317,15 +317,79 @@ def split_tets(X, T, F, L, tets, *, attributes=()) -> SplitResult:
                        attributes=attrs, n_split=len(tets), rounds=1)
 
 
+#: the 4 faces of a tet as local vertex indices, face j opposite vertex j (the vertices other than j)
+TET_FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.int32)
+
+
+def split_faces(X, T, F, L, tets, *, attributes=()) -> SplitResult:
+    """Split one interior face of every tet of ``tets`` at its centroid (1-to-3 for the tet and for its
+    neighbour across the face; the centroid is a free interior vertex).
+
+    A face split, not a centroid (:func:`split_tets`), refines a forced-flat tet with no edge to split:
+    the children of a 1-to-4 split sum to the parent's volume wherever the new point lies, and that
+    volume is held at zero, so one child at least stays flat or inverted (cinolib_bunny: 3 of 4 children
+    at det -1e-12 after untangling, the one fold of its polycube). A point on a face frees the tet's
+    volume: it moves towards the neighbour, which gives up what the tet gains. The face taken is the
+    tet's largest interior one; a tet whose face or neighbour another split of this call has taken waits
+    for the next call (``n_split`` counts the faces split). Boundary faces are unchanged; the children
+    keep the orientation (one face vertex replaced by the centroid).
+    """
+    X = np.asarray(X, dtype=np.float64)
+    T = np.asarray(T, dtype=np.int32)
+    tets = np.unique(np.asarray(tets, dtype=np.int64))
+    n = len(X)
+    corners = T[:, TET_FACES]  # (nT, 4, 3)
+    key = np.sort(corners, axis=2).astype(np.int64) @ np.array([n * n, n, 1], dtype=np.int64)  # (nT, 4)
+    flat_key = key.ravel()
+    order = np.argsort(flat_key, kind="stable")
+    sk = flat_key[order]
+    twin = np.full(len(flat_key), -1, dtype=np.int64)  # the other (tet, face) slot of an interior face
+    same = np.flatnonzero(sk[1:] == sk[:-1])
+    twin[order[same]], twin[order[same + 1]] = order[same + 1], order[same]
+    P = X[corners[tets]]  # (k, 4, 3, 3)
+    area = np.linalg.norm(np.cross(P[:, :, 1] - P[:, :, 0], P[:, :, 2] - P[:, :, 0]), axis=2)
+    interior = twin.reshape(-1, 4)[tets] >= 0
+    face = np.where(interior, area, -1.0).argmax(axis=1)
+    slots = 4 * tets + face
+    used = np.zeros(len(T), dtype=bool)
+    chosen = []
+    for slot, ok in zip(slots.tolist(), interior.any(axis=1).tolist()):  # a handful of tets: greedy
+        other = int(twin[slot])
+        if ok and not used[slot // 4] and not used[other // 4]:
+            used[slot // 4] = used[other // 4] = True
+            chosen.append((slot, other))
+    if not chosen:
+        return SplitResult(X=X, T=T, F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
+                           attributes=tuple(np.asarray(A, dtype=np.float64) for A in attributes), n_split=0,
+                           rounds=0)
+    pairs = np.array(chosen, dtype=np.int64)  # (m, 2) slots
+    tri = corners.reshape(-1, 3)[pairs[:, 0]]  # (m, 3) the split faces
+    m = n + np.arange(len(pairs))
+    X2 = np.vstack([X, X[tri].mean(axis=1)])
+    attrs = tuple(np.concatenate([A, np.asarray(A, dtype=np.float64)[tri].mean(axis=1)]) for A in attributes)
+    split_slots = pairs.ravel()
+    owner, opposite = split_slots // 4, split_slots % 4
+    new_vertex = np.repeat(m, 2)
+    children = np.repeat(T[owner][:, None, :], 3, axis=1)  # (2m, 3, 4): replace each face vertex in turn
+    local = TET_FACES[opposite]  # (2m, 3) local ids of the face vertices
+    rows = np.arange(len(owner))[:, None]
+    children[rows, np.arange(3)[None, :], local] = new_vertex[:, None]
+    keep = np.ones(len(T), dtype=bool)
+    keep[owner] = False
+    T2 = np.vstack([T[keep], children.reshape(-1, 4)]).astype(np.int32)
+    return SplitResult(X=X2, T=T2, F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
+                       attributes=attrs, n_split=len(pairs), rounds=1)
+
+
 @dataclass(frozen=True)
 class PolycubeRefinement:
     """Result of :func:`refine_for_polycube`: the refined mesh (``mesh``, a :class:`SplitResult`), the
-    numbers of tied-edge splits, flat-tet edge splits and centroid insertions, and what is left."""
+    numbers of tied-edge splits, flat-tet edge splits and face splits, and what is left."""
 
     mesh: SplitResult
     n_tied_split: int
     n_flat_split: int
-    n_centroids: int
+    n_face_splits: int
     n_tied_left: int
     n_flat_left: int
 
@@ -336,13 +400,13 @@ def refine_for_polycube(X, T, F, L, *, attributes=(), split_tied: bool = True, s
 
     Per pass: tied edges (if ``split_tied``) and, for every forced-flat tet, the edge whose split makes
     both halves non-flat are split at their midpoints together; a flat tet with no such edge gets its
-    centroid inserted in a pass without edge splits. Splits can create new tied edges or flat tets
+    interior face split (:func:`split_faces`) in a pass without edge splits. Splits can create new tied edges or flat tets
     (midpoints of boundary edges join plane classes), hence the passes.
     """
     res = SplitResult(X=np.asarray(X, dtype=np.float64), T=np.asarray(T, dtype=np.int32),
                       F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
                       attributes=tuple(np.asarray(A, dtype=np.float64) for A in attributes), n_split=0, rounds=0)
-    n_tied = n_flat = n_cent = 0
+    n_tied = n_flat = n_faces = 0
     for _ in range(max_passes):
         n = len(res.X)
         tied = tied_edges(n, res.T, res.F, res.L)[0] if split_tied else np.zeros((0, 2), np.int32)
@@ -364,11 +428,13 @@ def refine_for_polycube(X, T, F, L, *, attributes=(), split_tied: bool = True, s
             nxt = split_edges(res.X, res.T, res.F, res.L, E, attributes=res.attributes)
             n_tied += len(tied)
         else:
-            nxt = split_tets(res.X, res.T, res.F, res.L, no_edge, attributes=res.attributes)
-            n_cent += nxt.n_split
+            nxt = split_faces(res.X, res.T, res.F, res.L, no_edge, attributes=res.attributes)
+            n_faces += nxt.n_split
+            if nxt.n_split == 0:  # no interior face (a one-tet mesh): nothing refines it
+                break
         res = SplitResult(X=nxt.X, T=nxt.T, F=nxt.F, L=nxt.L, attributes=nxt.attributes,
                           n_split=res.n_split + nxt.n_split, rounds=res.rounds + nxt.rounds)
     n = len(res.X)
-    return PolycubeRefinement(mesh=res, n_tied_split=n_tied, n_flat_split=n_flat, n_centroids=n_cent,
+    return PolycubeRefinement(mesh=res, n_tied_split=n_tied, n_flat_split=n_flat, n_face_splits=n_faces,
                               n_tied_left=len(tied_edges(n, res.T, res.F, res.L)[0]),
                               n_flat_left=int(flat_tets(n, res.T, res.F, res.L).sum()))

@@ -152,7 +152,7 @@ def test_forced_flat_tet_is_refined_into_a_valid_polycube():
     res = polycube(X, T, F, L, X)
     assert_valid_polycube(res, float(np.linalg.norm(np.ptp(X, axis=0))))
     m = res.metrics
-    assert m.n_flat_split_edges == 1 and m.n_flat_tets_left == 0 and m.n_centroids == 0
+    assert m.n_flat_split_edges == 1 and m.n_flat_tets_left == 0 and m.n_face_splits == 0
     assert m.n_frozen_tets_split == 0 and len(res.X) == len(X) + 1 and m.min_det_ratio > 0
 
 

@@ -143,7 +143,7 @@ def test_refine_for_polycube_splits_the_edge_between_the_two_lines():
     Y = X + 1.0
     ref = refine.refine_for_polycube(X, T, F, L, attributes=(Y,))
     res = ref.mesh
-    assert ref.n_flat_split == 1 and ref.n_centroids == 0 and ref.n_flat_left == 0 and ref.n_tied_left == 0
+    assert ref.n_flat_split == 1 and ref.n_face_splits == 0 and ref.n_flat_left == 0 and ref.n_tied_left == 0
     assert len(res.X) == 9 and np.allclose(res.attributes[0], res.X + 1.0)
     assert (tet_volumes(res.X, res.T) > 0).all()
     assert tet_volumes(res.X, res.T).sum() == pytest.approx(tet_volumes(X, T).sum())
@@ -160,3 +160,51 @@ def test_split_tets_inserts_centroids():
     assert np.array_equal(res.F, F)
     # the centroid is free in all axes and no face of the flat tet is forced degenerate: no flat child
     assert not refine.flat_tets(len(res.X), res.T, res.F, res.L).any()
+
+
+def capped_box():
+    """A unit box (tetgen) with a cap tet on one top face: the cap's three outer faces are +Z, so its four
+    vertices share one plane class (forced flat) and all six of its edges are +Z chart edges (the one
+    fold of cinolib_bunny's polycube). Returns X, T, F, L and the cap's tet id and apex."""
+    V, F0 = box((1.0, 1.0, 1.0), edge=0.25)
+    r = tetrahedralize(V, F0, backend="tetgen", edge_length_rel=1.5)
+    centre = r.X[r.F].mean(axis=1)
+    top = int(np.flatnonzero(np.isclose(centre[:, 2], 1.0))[0])
+    apex = len(r.X)
+    X = np.vstack([r.X, centre[top] + [0.0, 0.0, 0.02]])
+    a, b, c = r.F[top]
+    T = np.vstack([r.T, [[a, b, c, apex]]]).astype(np.int32)  # (a, b, c) is outward: the apex above it
+    F, _, _ = adjacency.boundary_facets(T)
+    N, _ = face_normals(X, F)
+    L = labels.closest(N)
+    L[(F == apex).any(axis=1)] = PZ
+    return X, T, F, L, len(T) - 1, apex
+
+
+def test_a_flat_cap_gets_its_interior_face_split_and_can_then_have_volume():
+    X, T, F, L, cap, apex = capped_box()
+    assert tet_volumes(X, T).min() > 0 and np.flatnonzero(refine.flat_tets(len(X), T, F, L)).tolist() == [cap]
+    ref = refine.refine_for_polycube(X, T, F, L, attributes=(X + 1.0,))
+    res = ref.mesh
+    assert ref.n_face_splits == 1 and ref.n_flat_split == 0 and ref.n_flat_left == 0
+    assert len(res.T) == len(T) + 4 and len(res.X) == len(X) + 1 and np.array_equal(res.F, F)
+    face = T[cap, :3]
+    assert np.allclose(res.X[-1], X[face].mean(axis=0)) and np.allclose(res.attributes[0], res.X + 1.0)
+    assert (tet_volumes(res.X, res.T) > 0).all()
+    assert tet_volumes(res.X, res.T).sum() == pytest.approx(tet_volumes(X, T).sum())
+    # a polycube puts the apex in the plane of its chart; the new point, a little below, keeps every tet
+    # positive (the four children of a centroid would sum to the cap's volume, zero)
+    P = res.X.copy()
+    P[apex, 2] = 1.0
+    P[-1, 2] = 0.98
+    assert (tet_volumes(P, res.T) > 0).all()
+
+
+def test_split_faces_splits_each_tet_once_per_call():
+    X, T, F, L, cap, _ = capped_box()
+    neighbour = [t for t in range(len(T) - 1) if np.isin(T[cap, :3], T[t]).all()]
+    res = refine.split_faces(X, T, F, L, [cap, *neighbour])  # both tets hold the cap's interior face
+    assert len(neighbour) == 1 and res.n_split == 1 and len(res.T) == len(T) + 4
+    lone = T[:1]
+    none = refine.split_faces(X, lone, F[:0], L[:0], [0])  # a lone tet has no interior face
+    assert none.n_split == 0 and np.array_equal(none.T, lone)
