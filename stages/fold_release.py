@@ -121,6 +121,36 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     return _project_where_valid(best, H, best_slide, project(best, best_slide)), len(best_slide)
 
 
+def relax_slid_surface(P, H, moved, projector, *, sweeps: int = 10, step: float = 0.5, rings: int = 1):
+    """Tangential Laplacian sweeps of the boundary points ``moved`` by a slide and of ``rings`` quad rings
+    around them (those on a face of the input, not on a feature), each projected onto the input.
+
+    No hex quality guards the moves: a slide leaves the boundary quads where it released the folds
+    crumpled (the kitten: 59 of 2 304 boundary quads with a corner sine below 0.3, some folded over),
+    which the hexes there then keep, and a padding layer inherits (every hex below 0.2 of the padded
+    kitten, hexme_i15o and i04o had a point of a raw inverted hex). The caller finishes this state as
+    another candidate, so a relaxation that costs quality is not kept.
+    """
+    Q, _ = hexmesh.boundary_quads(H)
+    on_surface = np.zeros(len(P), dtype=bool)
+    on_surface[Q.ravel()] = True
+    region = grow_vertices(Q, moved & on_surface, rings) & on_surface
+    ids = np.flatnonzero(region)
+    edge = ut.hex_reference_edge(P, H)
+    kind, _ = _feature_kind(P[ids], projector, 0.25 * edge)
+    ids = ids[kind == 0]
+    P = np.array(P, dtype=np.float64)
+    if not len(ids) or sweeps <= 0:
+        return P
+    graph = hexmesh.edge_graph(Q, hexmesh.QUAD_EDGES, len(P))
+    for _ in range(sweeps):
+        normal = hexmesh.point_normals(P, Q, len(P))[ids]
+        d = step * (hexmesh.laplacian_targets(P, graph)[ids] - P[ids])
+        d -= np.einsum("ij,ij->i", d, normal)[:, None] * normal
+        P[ids] = projector.onto_faces(P[ids] + d)
+    return P
+
+
 def _near(H, bad, rings):
     """(nP,) bool points of the hexes ``bad`` and of ``rings`` hex rings around them."""
     near = np.zeros(int(H.max()) + 1, dtype=bool)

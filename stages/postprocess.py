@@ -2,7 +2,9 @@
 
 0. Folds at the surface: when hexes stay inverted with the boundary fixed, the boundary points near
    them slide along the input surface (short tangent-plane slides, each projected back onto the input;
-   stages/fold_release.py): the map folds there and no interior move undoes it. Before padding.
+   stages/fold_release.py): the map folds there and no interior move undoes it. Before padding. The
+   slides leave the boundary quads there crumpled, so the candidates are also finished from the slid
+   surface relaxed (``relax_sweeps``, stages/fold_release.relax_slid_surface).
 1. Padding: one pillow layer under the boundary, or under its smooth patches that need it (selective;
    stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset). Steps 2-4 finish every
    candidate (no layer, full, selective); the best is kept and polished.
@@ -34,7 +36,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from .fold_release import release_boundary_folds
+from .fold_release import relax_slid_surface, release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
@@ -44,7 +46,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 28
+VERSION = 29
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class PostprocessMetrics:
     smoothing_iterations_done: int
     untangled: bool             # the untangler's result was kept
     slid_points: int            # boundary points released to slide in their tangent planes (0: not needed)
+    surface_relaxed: bool       # the kept mesh was finished from the slid surface relaxed (relax_sweeps)
     input_min_scaled_jacobian: float
     n_feature_points: int       # hex boundary points on sharp feature curves
     n_corner_points: int        # hex boundary points fixed at feature corners
@@ -104,6 +107,7 @@ def postprocess(
     polish_target: float = 0.9,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
+    relax_sweeps: int = 10,
     project: bool = True,
     feature_angle_deg: float = 35.0,
     allow_inverted: bool = False,
@@ -195,6 +199,17 @@ def postprocess(
         retract the boundary from protrusions, uncovering input surface: Hausdorff 5.7 % of the bbox
         diagonal on the kitten (2.5 % with the default pull), 7.6 % on hexme_i03o_m3 (2.3 %), at the
         price of a lower minimum scaled Jacobian on some models.
+    relax_sweeps : int
+        When the fold release slid boundary points, the candidates are finished twice: from the slid
+        state, and from it with the slid surface relaxed by this many tangential Laplacian sweeps,
+        projected onto the input, with no hex quality check (:func:`stages.fold_release.relax_slid_surface`;
+        the slides leave crumpled boundary quads, which the hexes there and a padding layer keep); the
+        best of all is kept (metric ``surface_relaxed``). Postprocess on the bench's tangled polycube
+        meshes, min / mean SJ / Hausdorff: cinolib_bunny 0.075 / 0.897 / 0.82 % -> 0.320 / 0.925 /
+        0.63 %, py3dviewer_kitten 0.059 / 0.892 / 1.59 % -> 0.517 / 0.907 / 1.57 %, hexme_i15o 0.103 /
+        0.934 -> 0.502 / 0.926, n10o 0.029 -> 0.275, i02o 0.298 -> 0.392, i11o 0.417 -> 0.488, s16o 0.558
+        -> 0.609; relaxed only, i03o fell from 0.410 to 0.328 and i12o from 0.124 to 0.061, which the
+        unrelaxed candidates keep. 0 disables.
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
@@ -220,6 +235,7 @@ def postprocess(
         raise ValueError(f"padding must be one of {{'auto', 'on', 'off', 'selective'}}, got {padding!r}.")
     sj_in = float(scaled_jacobian(P, H).min()) if len(H) else 0.0
     n_slid = 0
+    P_raw = P
     released = bool(untangle and slide_rings > 0 and sj_in <= 0)
     cos_feat = np.cos(np.radians(feature_angle_deg))
     feat_E = _input_feature_edges(X, F, cos_feat)
@@ -233,22 +249,20 @@ def postprocess(
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
                    release_features_below=release_features_below,
                    project=project, cos_feat=cos_feat, projector=projector)
-    jobs = []  # (layer, P, H, padding hexes, options) of every candidate
-    selective = padding in ("auto", "selective") and len(H) > 0
-    chosen = hexmesh.padding_selection(P, H, cos_feat) if selective else np.zeros(0, dtype=bool)
-    if padding in ("auto", "off") or (padding == "selective" and not chosen.any()):
-        jobs.append(("none", P, H, 0, dict(options, untangle=untangle and not released)))
-    if padding in ("auto", "on"):
-        jobs.append(("full", *hexmesh.pillow(P, H, offset=padding_offset), options))
-    if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
-        jobs.append(("full" if chosen.all() else "selective",
-                     *hexmesh.pillow(P, H, offset=padding_offset, quads=chosen), options))
+    jobs = _padding_jobs(P, H, padding, padding_offset, cos_feat, options, untangle and not released)
+    for job in jobs:
+        job["relaxed"] = False
+    if n_slid and relax_sweeps > 0 and project:
+        relaxed = relax_slid_surface(P, H, np.any(P != P_raw, axis=1), projector, sweeps=relax_sweeps)
+        for job in _padding_jobs(relaxed, H, padding, padding_offset, cos_feat, options, untangle):
+            jobs.append(dict(job, relaxed=True))
     # one after the other: finishing them in parallel processes (tried) no longer paid once the untangler
     # and the corner Jacobians were compiled: the largest candidate takes most of the time, and a worker's
     # start-up (imports, AABB trees) the rest (the bunny's 16 k-hex grid mesh: 98.8 s serial, 103.7 s
     # with one process per candidate; hexme_n05o 14.3 s, 17.5 s)
-    candidates = [dict(_finish(P, H, X, F, n_pad, **opts), layer=layer) for layer, P, H, n_pad, opts in jobs]
-    if jobs[0][0] == "none":
+    candidates = [dict(_finish(j["P"], j["H"], X, F, j["n_pad"], **j["options"]), layer=j["layer"],
+                       relaxed=j["relaxed"]) for j in jobs]
+    if jobs[0]["layer"] == "none":
         candidates[0]["untangled"] |= released
     best = candidates[0]
     for other in candidates[1:]:
@@ -275,12 +289,33 @@ def postprocess(
         smoothing_iterations_done=int(best["done"]),
         untangled=bool(best["untangled"]),
         slid_points=int(n_slid),
+        surface_relaxed=bool(best["relaxed"]),
         input_min_scaled_jacobian=sj_in,
         n_feature_points=int(np.sum(best["kind"] == 1)),
         n_corner_points=int(np.sum(best["kind"] == 2)),
     )
     return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
                              sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):
+    """The candidates to finish from (P, H): dicts of layer, P, H, n_pad (padding hexes) and options;
+    the unpadded one untangles only when ``untangle_unpadded`` (P may already be untangled)."""
+    jobs = []
+    selective = padding in ("auto", "selective") and len(H) > 0
+    chosen = hexmesh.padding_selection(P, H, cos_feat) if selective else np.zeros(0, dtype=bool)
+
+    def job(layer, P2, H2, n_pad, opts):
+        return dict(layer=layer, P=P2, H=H2, n_pad=n_pad, options=opts)
+
+    if padding in ("auto", "off") or (padding == "selective" and not chosen.any()):
+        jobs.append(job("none", P, H, 0, dict(options, untangle=options["untangle"] and untangle_unpadded)))
+    if padding in ("auto", "on"):
+        jobs.append(job("full", *hexmesh.pillow(P, H, offset=offset), options))
+    if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
+        jobs.append(job("full" if chosen.all() else "selective", *hexmesh.pillow(P, H, offset=offset, quads=chosen),
+                        options))
+    return jobs
 
 
 #: min scaled Jacobians closer than this count as a tie between the padded and the unpadded mesh, which

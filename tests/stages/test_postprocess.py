@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from stages.fold_release import release_boundary_folds
+from stages.fold_release import relax_slid_surface, release_boundary_folds
 from stages.mapback import mapback
 from stages.mesh import hexmesh, shapes
 from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian
@@ -230,12 +230,41 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     assert np.abs(P1[v, 2] - P[v, 2]) < 1e-9  # slid in the (flat) top plane
     p = postprocess(P, m.H, X, F, padding="off")
     assert p.metrics.slid_points > 0 and p.metrics.hex.inverted == 0
+    assert not postprocess(P, m.H, X, F, padding="off", relax_sweeps=0).metrics.surface_relaxed
     assert p.metrics.hex.hausdorff_rel < 1e-4 and p.metrics.hex.min_scaled_jacobian > 0.99
     assert postprocess(P, m.H, X, F, padding="off", smoothing=False).metrics.hex.inverted == 0
     with pytest.raises(StageFailedError, match="remain inverted"):  # the fixed-boundary untangler alone
         postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0, optimize=False)
     # the min-SJ optimiser slides boundary points too: alone, it also undoes this fold
     assert postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0).metrics.hex.inverted == 0
+
+
+def test_the_slid_surface_relaxes_on_the_input_and_off_its_features(box):
+    """A slide leaves a top point 0.4 cells off its grid place: the relaxation takes it back most of the
+    way, in the top plane; a moved point on a box edge (a feature), the interior and the boundary away
+    from the moved points stay where they are."""
+    from stages.mesh.projection import SurfaceProjector
+    import stages.postprocess as pp
+
+    m, X, F = box
+    h = hex_reference_edge(m.P, m.H)
+    P = m.P.copy()
+    top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()))
+    v = top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))]
+    edge_point = top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1]))]  # on the y = 0 box edge
+    P[v, 0] += 0.4 * h
+    P[edge_point, 0] += 0.2 * h
+    moved = np.zeros(len(P), dtype=bool)
+    moved[[v, edge_point]] = True
+    projector = SurfaceProjector(X, F, pp._input_feature_edges(X, F, np.cos(np.radians(35.0))))
+    R = relax_slid_surface(P, m.H, moved, projector)
+    assert np.linalg.norm(R[v] - m.P[v]) < 0.25 * np.linalg.norm(P[v] - m.P[v])
+    assert abs(R[v, 2] - P[v, 2]) < 1e-9 and np.array_equal(R[edge_point], P[edge_point])
+    Q, _ = hexmesh.boundary_quads(m.H)
+    still = np.ones(len(P), dtype=bool)
+    still[Q.ravel()] = False  # interior points
+    far = np.linalg.norm(P - P[v], axis=1) > 3 * h
+    assert np.array_equal(R[still | far], P[still | far])
 
 
 def test_a_fold_on_a_curved_surface_is_released_on_the_surface(curved):
