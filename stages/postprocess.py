@@ -204,12 +204,12 @@ def postprocess(
         state, and from it with the slid surface relaxed by this many tangential Laplacian sweeps,
         projected onto the input, with no hex quality check (:func:`stages.fold_release.relax_slid_surface`;
         the slides leave crumpled boundary quads, which the hexes there and a padding layer keep); the
-        best of all is kept (metric ``surface_relaxed``). Postprocess on the bench's tangled polycube
-        meshes, min / mean SJ / Hausdorff: cinolib_bunny 0.075 / 0.897 / 0.82 % -> 0.320 / 0.925 /
-        0.63 %, py3dviewer_kitten 0.059 / 0.892 / 1.59 % -> 0.517 / 0.907 / 1.57 %, hexme_i15o 0.103 /
-        0.934 -> 0.502 / 0.926, n10o 0.029 -> 0.275, i02o 0.298 -> 0.392, i11o 0.417 -> 0.488, s16o 0.558
-        -> 0.609; relaxed only, i03o fell from 0.410 to 0.328 and i12o from 0.124 to 0.061, which the
-        unrelaxed candidates keep. 0 disables.
+        best of all is kept (metric ``surface_relaxed``). Bench, eighth pass, the polycube meshes'
+        min / mean SJ / Hausdorff: cinolib_bunny 0.075 / 0.897 / 0.82 % -> 0.447 / 0.925 / 0.63 %,
+        py3dviewer_kitten 0.059 / 0.892 / 1.59 % -> 0.425 / 0.907 / 1.46 %, hexme_i15o 0.103 / 0.934 /
+        0.96 % -> 0.506 / 0.925 / 0.82 %, i02o 0.298 -> 0.431, n03o 0.080 -> 0.367, n10o 0.029 -> 0.188.
+        Finishing the relaxed candidates only lost hexme_i03o (0.410 -> 0.328) and i12o (0.124 -> 0.061),
+        which the unrelaxed candidates keep. 0 disables.
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
