@@ -313,8 +313,8 @@ def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):
     if padding in ("auto", "on"):
         jobs.append(job("full", *hexmesh.pillow(P, H, offset=offset), options))
     if chosen.any() and (padding == "selective" or chosen.mean() <= SELECTIVE_MAX_SHARE):
-        jobs.append(job("full" if chosen.all() else "selective", *hexmesh.pillow(P, H, offset=offset, quads=chosen),
-                        options))
+        layer = "full" if chosen.all() else "selective"
+        jobs.append(job(layer, *hexmesh.pillow(P, H, offset=offset, quads=chosen), options))
     return jobs
 
 

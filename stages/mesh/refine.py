@@ -399,9 +399,9 @@ def refine_for_polycube(X, T, F, L, *, attributes=(), split_tied: bool = True, s
     """Split tied edges and forced-flat tets until none is left (or ``max_passes`` detection passes).
 
     Per pass: tied edges (if ``split_tied``) and, for every forced-flat tet, the edge whose split makes
-    both halves non-flat are split at their midpoints together; a flat tet with no such edge gets its
-    interior face split (:func:`split_faces`) in a pass without edge splits. Splits can create new tied edges or flat tets
-    (midpoints of boundary edges join plane classes), hence the passes.
+    both halves non-flat are split at their midpoints together; a flat tet with no such edge gets an
+    interior face split (:func:`split_faces`) in a pass without edge splits. Splits can create new tied
+    edges or flat tets (midpoints of boundary edges join plane classes), hence the passes.
     """
     res = SplitResult(X=np.asarray(X, dtype=np.float64), T=np.asarray(T, dtype=np.int32),
                       F=np.asarray(F, dtype=np.int32), L=np.asarray(L, dtype=np.int8),
