@@ -30,6 +30,8 @@ distances), divided by the bbox diagonal of the input surface.
 """
 from __future__ import annotations
 
+import multiprocessing
+import os
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -256,12 +258,7 @@ def postprocess(
         relaxed = relax_slid_surface(P, H, np.any(P != P_raw, axis=1), projector, sweeps=relax_sweeps)
         for job in _padding_jobs(relaxed, H, padding, padding_offset, cos_feat, options, untangle):
             jobs.append(dict(job, relaxed=True))
-    # one after the other: finishing them in parallel processes (tried) no longer paid once the untangler
-    # and the corner Jacobians were compiled: the largest candidate takes most of the time, and a worker's
-    # start-up (imports, AABB trees) the rest (the bunny's 16 k-hex grid mesh: 98.8 s serial, 103.7 s
-    # with one process per candidate; hexme_n05o 14.3 s, 17.5 s)
-    candidates = [dict(_finish(j["P"], j["H"], X, F, j["n_pad"], **j["options"]), layer=j["layer"],
-                       relaxed=j["relaxed"]) for j in jobs]
+    candidates = [dict(c, layer=j["layer"], relaxed=j["relaxed"]) for c, j in zip(_finish_all(jobs, X, F), jobs)]
     if jobs[0]["layer"] == "none":
         candidates[0]["untangled"] |= released
     best = candidates[0]
@@ -296,6 +293,51 @@ def postprocess(
     )
     return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
                              sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+#: candidates are finished in two processes when there are at least this many (a tangled mesh: its
+#: candidates from the slid and from the relaxed surface). With three, one after the other: the largest
+#: candidate takes most of the time, and starting workers the rest (the bunny's 16 k-hex grid mesh: 98.8 s
+#: serial, 103.7 s with one process per candidate; hexme_n05o 14.3 s, 17.5 s)
+PARALLEL_CANDIDATES = 4
+
+_PENDING = None  # (jobs, X, F) while forked workers finish them: they inherit it, nothing is pickled
+
+
+def _finish_all(jobs, X, F):
+    """The finished candidates of ``jobs``, in their order: in two forked processes, the largest first,
+    when there are :data:`PARALLEL_CANDIDATES` or more, two cores, ``fork``, and this is no daemonic
+    process (a dask worker of ``hexcube bench``, the grid route run alongside); else one after the other.
+    Each candidate is finished as it would be alone, so the result is the same either way."""
+    global _PENDING
+    if len(jobs) < PARALLEL_CANDIDATES or not _can_fork_two():
+        return [_finish_pending(i, (jobs, X, F)) for i in range(len(jobs))]
+    order = sorted(range(len(jobs)), key=lambda i: (-len(jobs[i]["H"]), not jobs[i]["relaxed"], i))
+    _PENDING = (jobs, X, F)
+    try:
+        with multiprocessing.get_context("fork").Pool(2) as pool:
+            done = pool.map(_finish_pending, order, chunksize=1)
+    finally:
+        _PENDING = None
+    out = [None] * len(jobs)
+    for i, candidate in zip(order, done):
+        out[i] = candidate
+    return out
+
+
+def _finish_pending(i, pending=None):
+    jobs, X, F = _PENDING if pending is None else pending
+    j = jobs[i]
+    return _finish(j["P"], j["H"], X, F, j["n_pad"], **j["options"])
+
+
+def _can_fork_two() -> bool:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return (cores >= 2 and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
 
 
 def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):

@@ -239,6 +239,27 @@ def test_a_fold_at_the_surface_is_released_by_sliding_boundary_points(box):
     assert postprocess(P, m.H, X, F, padding="off", smoothing=False, slide_rings=0).metrics.hex.inverted == 0
 
 
+def test_candidates_finished_in_two_processes_give_the_serial_result(box, monkeypatch):
+    """The box fold of the test above has candidates from the slid and from the relaxed surface: enough
+    to finish them in two forked processes, which must keep exactly what one process keeps."""
+    import stages.postprocess as pp
+
+    if not pp._can_fork_two():
+        pytest.skip("needs two cores and fork")
+    m, X, F = box
+    P = m.P.copy()
+    top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & (P[:, 0] > 0.1) & (P[:, 0] < 0.9)
+                         & (P[:, 1] > 0.1) & (P[:, 1] < 0.5))
+    P[top[np.argmin(np.abs(P[top, 0] - 0.4) + np.abs(P[top, 1] - 0.2))], 0] += 0.3
+    sizes, finish_all = [], pp._finish_all
+    monkeypatch.setattr(pp, "_finish_all", lambda jobs, X, F: sizes.append(len(jobs)) or finish_all(jobs, X, F))
+    two = postprocess(P, m.H, X, F)
+    assert sizes[0] >= pp.PARALLEL_CANDIDATES and two.metrics.slid_points > 0
+    monkeypatch.setattr(pp, "PARALLEL_CANDIDATES", 10**6)
+    one = postprocess(P, m.H, X, F)
+    assert np.array_equal(two.P, one.P) and np.array_equal(two.H, one.H) and two.metrics == one.metrics
+
+
 def test_the_slid_surface_relaxes_on_the_input_and_off_its_features(box):
     """A slide leaves a top point 0.4 cells off its grid place: the relaxation takes it back most of the
     way, in the top plane; a moved point on a box edge (a feature), the interior and the boundary away
