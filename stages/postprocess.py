@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -315,7 +316,9 @@ def _finish_all(jobs, X, F):
     order = sorted(range(len(jobs)), key=lambda i: (-len(jobs[i]["H"]), not jobs[i]["relaxed"], i))
     _PENDING = (jobs, X, F)
     try:
-        with multiprocessing.get_context("fork").Pool(2) as pool:
+        # the workers ignore Ctrl-C: the parent's KeyboardInterrupt leaves the block, which stops them
+        with multiprocessing.get_context("fork").Pool(2, initializer=signal.signal,
+                                                      initargs=(signal.SIGINT, signal.SIG_IGN)) as pool:
             done = pool.map(_finish_pending, order, chunksize=1)
     finally:
         _PENDING = None
