@@ -16,7 +16,6 @@ alongside and the runner computes the grid route when it needs it, as without th
 from __future__ import annotations
 
 import multiprocessing
-import os
 import shutil
 import signal
 import time
@@ -24,14 +23,7 @@ from pathlib import Path
 
 from . import cache, stage_store
 from stages.mesh.errors import HexcubeError
-
-
-def cores() -> int:
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+from stages.mesh.processes import can_fork_two
 
 
 class GridAlongside:
@@ -94,17 +86,14 @@ def start(grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_p
     A :class:`stages.mesh.errors.HexcubeError` of either stage is remembered next to its folder
     (:func:`stage_store.remember_failure`), as the runner does.
     """
-    if cores() < 2 or "fork" not in multiprocessing.get_all_start_methods():
+    if not can_fork_two():
         return None
     ctx = multiprocessing.get_context("fork")
     args = (grid, grid_params, grid_kwargs, grid_inputs, grid_folder, post, post_params, post_kwargs,
             post_inputs, post_folder)
     process = ctx.Process(target=_grid_route, args=args, name="hexcube-grid-alongside", daemon=True)
     before = {str(folder): _key(folder) for folder in (grid_folder, post_folder)}
-    try:
-        process.start()
-    except AssertionError:  # "daemonic processes are not allowed to have children"
-        return None
+    process.start()
     return GridAlongside(process, before)
 
 

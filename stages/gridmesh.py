@@ -85,6 +85,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     X = checks.as_points(X, name="X")
     T = checks.as_simplices(T, 4, len(X), name="T")
     F = checks.as_simplices(F, 3, len(X), name="F")
+
     def size_for(count):
         return _cell_size_for(count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
 

@@ -31,7 +31,6 @@ distances), divided by the bbox diagonal of the input surface.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import signal
 from dataclasses import dataclass, replace
 from typing import Literal
@@ -43,6 +42,7 @@ from .fold_release import relax_slid_surface, release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
+from .mesh.processes import can_fork_two
 from .mesh.hex_quality import (distance_quantile_rel, hausdorff_rel, quads_to_triangles, relative_hausdorff,
                                scaled_jacobian, surface_distances, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
@@ -311,7 +311,7 @@ def _finish_all(jobs, X, F):
     process (a dask worker of ``hexcube bench``, the grid route run alongside); else one after the other.
     Each candidate is finished as it would be alone, so the result is the same either way."""
     global _PENDING
-    if len(jobs) < PARALLEL_CANDIDATES or not _can_fork_two():
+    if len(jobs) < PARALLEL_CANDIDATES or not can_fork_two():
         return [_finish_pending(i, (jobs, X, F)) for i in range(len(jobs))]
     order = sorted(range(len(jobs)), key=lambda i: (-len(jobs[i]["H"]), not jobs[i]["relaxed"], i))
     _PENDING = (jobs, X, F)
@@ -332,15 +332,6 @@ def _finish_pending(i, pending=None):
     jobs, X, F = _PENDING if pending is None else pending
     j = jobs[i]
     return _finish(j["P"], j["H"], X, F, j["n_pad"], **j["options"])
-
-
-def _can_fork_two() -> bool:
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return (cores >= 2 and "fork" in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon)
 
 
 def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):

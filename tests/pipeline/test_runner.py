@@ -584,9 +584,9 @@ def test_an_unneeded_grid_route_alongside_is_removed(toy_alongside):
 
 
 def test_nothing_runs_alongside_on_one_core(toy_alongside, monkeypatch):
-    from pipeline import alongside
+    from stages.mesh import processes
 
-    monkeypatch.setattr(alongside, "cores", lambda: 1)
+    monkeypatch.setattr(processes, "cores", lambda: 1)
     src, out = toy_alongside
     res = _run(src, out, ["b.offset=0.1"])
     assert [(r.name, r.status) for r in res.rows][3:] == [

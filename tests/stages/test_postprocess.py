@@ -244,8 +244,7 @@ def test_candidates_finished_in_two_processes_give_the_serial_result(box, monkey
     to finish them in two forked processes, which must keep exactly what one process keeps."""
     import stages.postprocess as pp
 
-    if not pp._can_fork_two():
-        pytest.skip("needs two cores and fork")
+    monkeypatch.setattr(pp, "can_fork_two", lambda: True)  # forked workers run on one core too
     m, X, F = box
     P = m.P.copy()
     top = np.flatnonzero(np.isclose(P[:, 2], P[:, 2].max()) & (P[:, 0] > 0.1) & (P[:, 0] < 0.9)
