@@ -187,7 +187,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     tet = registry.TET_STAGE
     base_tets = config.get(tet)
     if memo == "file":
-        memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"])
+        memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"], route_signature(config))
     if memo is not None:
         config = {**config, tet: memo["params"]}
     refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
@@ -205,7 +205,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         if finer is None:
             return None
         finer, factor = finer
-        memo = {"input_key": input_key, "base": base_tets, "params": finer,
+        memo = {"input_key": input_key, "base": base_tets, "route": route_signature(config), "params": finer,
                 "pipeline.tet_refinements": refined.get("pipeline.tet_refinements", 0) + 1,
                 "pipeline.tet_edge_factor": refined.get("pipeline.tet_edge_factor", 1.0) * factor,
                 "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}"}
@@ -554,14 +554,29 @@ def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:
     return pick, states[pick]
 
 
-def _tet_refinement(out, input_key, base_params, allowed):
+def _tet_refinement(out, input_key, base_params, allowed, route):
     """The remembered tet refinement of run folder ``out`` (:data:`TET_REFINEMENT_FILE`) when it was made
-    for this input (its stage key) and these tetrahedralize parameters, in at most ``allowed``
-    refinements, else None."""
+    for this input (its stage key), these tetrahedralize parameters and this polycube route
+    (:func:`route_signature`), in at most ``allowed`` refinements, else None."""
     memo = read_json(Path(out) / TET_REFINEMENT_FILE)
     ok = (memo is not None and memo.get("input_key") == input_key and memo.get("base") == base_params
-          and memo.get("pipeline.tet_refinements", 0) <= allowed)
+          and memo.get("route") == route and memo.get("pipeline.tet_refinements", 0) <= allowed)
     return memo if ok and isinstance(memo.get("params"), dict) else None
+
+
+def route_signature(config) -> str:
+    """Digest of the versions and parameters of the stages whose failure refines the tet mesh
+    (:data:`registry.FALLBACK_REPLACES`) and of those before them, the tet stage's parameters excepted
+    (the remembered refinement keeps them as its base). A remembered refinement holds only for the
+    code and parameters it was made with: once a change lets the coarse tet mesh through, a rerun must
+    find that out as a fresh run does (the bench's cinolib_bunny kept its finer tet mesh through passes
+    over one cache after its coarse polycube no longer failed, and a fresh bench meshed it otherwise)."""
+    chain = registry.stages()
+    names = [s.name for s in chain]
+    last = max((names.index(n) for n in registry.FALLBACK_REPLACES if n in names), default=len(names) - 1)
+    route = {s.name: (s.version, None if s.name == registry.TET_STAGE else config.get(s.name))
+             for s in chain[:last + 1]}
+    return cache.stage_key("route", 1, route, {})
 
 
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:
@@ -622,7 +637,8 @@ def status(out, config):
         return [("input", "missing", {})] + [(s.name, "missing", {}) for s in registry.stages()]
     digests = {f"input.{k}": d for k, d in man["outputs"].items()}
     rows.append(("input", "fresh", reports.read_metrics(out / folder_name(0, "input"))))
-    memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE), config["pipeline"]["tet_refinements"])
+    memo = _tet_refinement(out, man.get("key"), config.get(registry.TET_STAGE), config["pipeline"]["tet_refinements"],
+                           route_signature(config))
     if memo is not None:  # the last run refined the tet mesh
         config = {**config, registry.TET_STAGE: memo["params"]}
     config = grid_follows_voxelize(config)

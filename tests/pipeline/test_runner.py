@@ -259,6 +259,17 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback
     # other parameters of the tet stage: the memory does not apply, the coarse mesh is tried first
     other = _run(src, out, overrides + ["a.scale=0.9"])
     assert [r.name for r in other.rows] == ["input", "a", "b", "a", "b", "c"]
+    # nor does it for other parameters or another version of a stage that may fail: the coarse mesh
+    # may pass now, as it does in a fresh run (b with a higher bound passes on it)
+    _run(src, out, overrides)
+    assert json.loads((out / "summary.json").read_text())["a.value"] == 0.5
+    looser = _run(src, out, [f"b.max_value={1.5 * V.max()}"])
+    assert [r.name for r in looser.rows] == ["input", "a", "b", "c"]
+    assert json.loads((out / "summary.json").read_text())["a.value"] == 1.0
+    _run(src, out, overrides)
+    monkeypatch.setattr(toy_stages, "VERSION", toy_stages.VERSION + 1)
+    bumped = _run(src, out, overrides)
+    assert [r.name for r in bumped.rows] == ["input", "a", "b", "a", "b", "c"]
     # clearing the cache from the tet stage on forgets the finer parameters; clearing later stages does not
     from pipeline import cli
 
