@@ -42,6 +42,7 @@ from .fold_release import relax_slid_surface, release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
+from .mesh.feature_capture import capture_features
 from .mesh.processes import can_fork_two
 from .mesh.hex_quality import (distance_quantile_rel, hausdorff_rel, quads_to_triangles, relative_hausdorff,
                                scaled_jacobian, surface_distances, vertex_min_jacobian)
@@ -111,6 +112,7 @@ def postprocess(
     slide_rings: int = 3,
     slide_pull: float = 10.0,
     relax_sweeps: int = 10,
+    capture: bool = False,
     project: bool = True,
     feature_angle_deg: float = 35.0,
     allow_inverted: bool = False,
@@ -213,6 +215,18 @@ def postprocess(
         0.96 % -> 0.506 / 0.925 / 0.82 %, i02o 0.298 -> 0.431, n03o 0.080 -> 0.367, n10o 0.029 -> 0.188.
         Finishing the relaxed candidates only lost hexme_i03o (0.410 -> 0.328) and i12o (0.124 -> 0.061),
         which the unrelaxed candidates keep. 0 disables.
+    capture : bool
+        Opt-in: before a candidate is untangled, put chains of its boundary edges onto the input's sharp
+        feature curves that no hex edge follows (a chamfer whose two sides got one label, a grid mesh's
+        staircase; :func:`stages.mesh.feature_capture.capture_features`), untangle the interior to them,
+        and put back the captured points of hexes that stay inverted (:data:`CAPTURE_ROUNDS`); the
+        chains then count as feature curves in smoothing. Measured on fresh runs of the bench config
+        (min / mean SJ / Hausdorff, off -> on): hexme_i12o_s5's kept grid mesh 0.440 / 0.867 / 1.29 % ->
+        0.485 / 0.848 / 0.97 %, cinolib_cubespikes 0.645 / 0.952 / 0.51 % -> 0.654 / 0.952 / 0.45 %,
+        hexme_i03o_m3's polycube mesh 0.212 / 0.893 / 1.22 % -> 0.404 / 0.847 / 1.19 %, hexme_n03o
+        unchanged (0.536 / 0.960 / 2.23 %); the untangling to the captured curves costs time
+        (postprocess of n03o 43 s -> 115 s, i12o 190 s -> 298 s) and the means drop, so it is off by
+        default.
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
@@ -250,7 +264,7 @@ def postprocess(
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
-                   release_features_below=release_features_below,
+                   release_features_below=release_features_below, capture=capture and project,
                    project=project, cos_feat=cos_feat, projector=projector)
     jobs = _padding_jobs(P, H, padding, padding_offset, cos_feat, options, untangle and not released)
     for job in jobs:
@@ -393,18 +407,22 @@ def better(a: HexQuality, b: HexQuality) -> bool:
 
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
-            untangle_iterations, optimize_sweeps, optimize_target, release_features_below, project, cos_feat,
-            projector):
+            untangle_iterations, optimize_sweeps, optimize_target, release_features_below, capture, project,
+            cos_feat, projector):
     """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
-    sj = scaled_jacobian(P, H)
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
     on_surface[Q.ravel()] = True
     untangled = False
+    captured = np.zeros((0, 2), dtype=np.int64)
+    if capture and len(Q):
+        P, captured, untangled = _capture(P, H, Q, on_surface, projector, untangle_rounds, untangle_iterations)
+    sj = scaled_jacobian(P, H)
     if untangle and len(H):
-        P, sj, untangled = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
-                                          iterations=untangle_iterations)
-    kind, curve_graph = _classify_boundary(P, Q, projector, cos_feat)
+        P, sj, again = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
+                                      iterations=untangle_iterations)
+        untangled |= again
+    kind, curve_graph = _classify_boundary(P, Q, projector, cos_feat, captured)
     done = 0
     if smoothing:
         P, sj, done = _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj,
@@ -420,6 +438,41 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
                 P, sj, haus = P2, sj2, haus2
     return dict(P=P, H=H, sj=sj, quality=_quality(sj, haus), n_pad=n_pad, done=done, untangled=untangled,
                 kind=kind, Q=Q, curve_graph=curve_graph, on_surface=on_surface, haus_smoothed=haus_smoothed)
+
+
+#: rounds of :func:`_capture` that put back the captured points of hexes still inverted, at most
+CAPTURE_ROUNDS = 3
+
+
+def _capture(P, H, Q, on_surface, projector, rounds, iterations):
+    """``P`` with the input's feature curves captured (:func:`stages.mesh.feature_capture.capture_features`)
+    and the interior untangled to them; the captured points of hexes that stay inverted go back where
+    they were, and their curve edges are dropped (:data:`CAPTURE_ROUNDS` times, then all of them).
+    Returns (P, captured curve edges, whether the untangler moved the interior)."""
+    P0 = P
+    P, captured = capture_features(P, Q, projector.X, projector.E)
+    moved = np.any(P != P0, axis=1)
+    untangled = False
+    for attempt in range(CAPTURE_ROUNDS + 1):
+        if not moved.any():
+            return P0, np.zeros((0, 2), dtype=np.int64), False
+        sj = scaled_jacobian(P, H)
+        if (sj <= 0).any():
+            P, sj, kept = untangle_hexes(P, H, sj, on_surface, rounds=rounds, iterations=iterations)
+            untangled |= kept
+        bad = sj <= 0
+        if not bad.any():
+            return P, captured, untangled
+        back = np.zeros(len(P), dtype=bool)
+        back[H[bad].ravel()] = True
+        back &= moved
+        if attempt == CAPTURE_ROUNDS or not back.any():
+            back = moved
+        P = np.where(back[:, None], P0, P)
+        P[~on_surface] = P0[~on_surface]  # the interior starts again from the raw mesh
+        moved &= ~back
+        captured = captured[~back[captured].any(axis=1)]
+    return P0, np.zeros((0, 2), dtype=np.int64), False
 
 
 def _polish(candidate, X, F, target, sweeps, release_below, project, projector):
@@ -457,7 +510,7 @@ def _input_feature_edges(X, F, cos_feat):
     return emap.E[two & (cosang < cos_feat)]
 
 
-def _classify_boundary(P, Q, projector, cos_feat):
+def _classify_boundary(P, Q, projector, cos_feat, captured=None):
     """Kind of every point (0 = surface or interior, 1 = on a feature curve, 2 = fixed corner) and the curve graph.
 
     A hex boundary edge is a feature when its two quads meet at more than the feature angle and its
@@ -474,12 +527,14 @@ def _classify_boundary(P, Q, projector, cos_feat):
     n = hexmesh.unit_quad_normals(P, Q)
     sharp = np.einsum("ij,ij->i", n[pair_q[:, 0]], n[pair_q[:, 1]]) < cos_feat
     kind = np.zeros(nP, dtype=np.int8)
-    if not len(projector.E) or not sharp.any():
+    captured = np.zeros((0, 2), dtype=np.int64) if captured is None else np.asarray(captured, dtype=np.int64)
+    if not len(projector.E) or not (sharp.any() or len(captured)):
         return kind, sp.csr_matrix((nP, nP))
     cand = uE[sharp]
     mid = 0.5 * (P[cand[:, 0]] + P[cand[:, 1]])
     length = np.linalg.norm(P[cand[:, 1]] - P[cand[:, 0]], axis=1)
     fe = cand[np.sqrt(projector.feature_squared_distances(mid)) < 0.25 * length]
+    fe = np.unique(np.sort(np.vstack([fe.reshape(-1, 2), captured]), axis=1), axis=0)
     deg = np.bincount(fe.ravel(), minlength=nP)
     kind[deg == 2] = 1
     kind[deg >= 3] = 2
