@@ -520,7 +520,8 @@ def _classify_boundary(P, Q, projector, cos_feat, captured=None):
     or where a polycube edge leaves it, so fixing it there pinned the worst hexes (postprocess on the
     bench's raw meshes, min SJ: hexme_i03o 0.250 -> 0.374, i12o 0.185 -> 0.279, cinolib_cubespikes
     0.506 -> 0.652, hexme_s16o_torus 0.523 -> 0.668; at most 0.025 lower on five others, i15o 0.216 ->
-    0.191; Hausdorff up to 0.55 % of the diagonal higher on i03o, lower on four).
+    0.191; Hausdorff up to 0.55 % of the diagonal higher on i03o, lower on four). The ``captured``
+    edges (:func:`_capture`, point pairs) are feature edges whatever their angle.
     """
     nP = len(P)
     uE, pair_q = hexmesh.quad_edge_pairs(Q)  # non-manifold edges are never features
@@ -534,7 +535,8 @@ def _classify_boundary(P, Q, projector, cos_feat, captured=None):
     mid = 0.5 * (P[cand[:, 0]] + P[cand[:, 1]])
     length = np.linalg.norm(P[cand[:, 1]] - P[cand[:, 0]], axis=1)
     fe = cand[np.sqrt(projector.feature_squared_distances(mid)) < 0.25 * length]
-    fe = np.unique(np.sort(np.vstack([fe.reshape(-1, 2), captured]), axis=1), axis=0)
+    if len(captured):
+        fe = np.unique(np.sort(np.vstack([fe.reshape(-1, 2), captured]), axis=1), axis=0)
     deg = np.bincount(fe.ravel(), minlength=nP)
     kind[deg == 2] = 1
     kind[deg >= 3] = 2
