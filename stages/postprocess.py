@@ -224,7 +224,8 @@ def postprocess(
         (min / mean SJ / Hausdorff, off -> on): hexme_i12o_s5's kept grid mesh 0.440 / 0.867 / 1.29 % ->
         0.485 / 0.848 / 0.97 %, cinolib_cubespikes 0.645 / 0.952 / 0.51 % -> 0.654 / 0.952 / 0.45 %,
         hexme_i03o_m3's polycube mesh 0.212 / 0.893 / 1.22 % -> 0.404 / 0.847 / 1.19 %, hexme_n03o
-        unchanged (0.536 / 0.960 / 2.23 %); the untangling to the captured curves costs time
+        unchanged (0.536 / 0.960 / 2.23 %), the bench's grid meshes of hexme_s07o and n10o no better
+        (Hausdorff 1.63 -> 1.69 %, 3.22 -> 3.13 %, min SJ lower); the untangling to the captured curves costs time
         (postprocess of n03o 43 s -> 115 s, i12o 190 s -> 298 s) and the means drop, so it is off by
         default.
     project : bool
