@@ -237,7 +237,7 @@ def _comparison(rows) -> list[str]:
               "hexes with SJ \u2264 0 (sum)", "mean SJ (mean over models)", "min SJ (worst model)", "t_total (sum, s)"]
     out = ["| | repair on | repair off |", "|---|---:|---:|"]
     out += [f"| {lab} | {a} | {b} |" for lab, a, b in zip(labels, stats["on"], stats["off"])]
-    changed = []
+    changed, noise = [], []
     for m in models:
         a, b = by.get((m, "on")), by.get((m, "off"))
         if a is None or b is None:
@@ -248,14 +248,27 @@ def _comparison(rows) -> list[str]:
             loser = b if a_ok else a
             why = (f"failed at `{loser['failed_stage']}`: {loser['failure']}" if not loser["success"]
                    else f"`{loser['fallback']}` failed, meshed by the grid fallback")
-            changed.append(f"- **{m}**: the polycube route succeeds only with repair {win} (repair "
-                           f"{loser['mode']}: {why})")
+            (noise if _labels_left_alone(a) else changed).append(
+                f"- **{m}**: the polycube route succeeds only with repair {win} (repair {loser['mode']}: {why})")
         elif a["success"] and (a.get("inverted_hexes") or 0) > 0 and not (b.get("inverted_hexes") or 0) > 0 \
                 or b["success"] and (b.get("inverted_hexes") or 0) > 0 and not (a.get("inverted_hexes") or 0) > 0:
             changed.append(f"- **{m}**: inverted hexes {_fmt(a.get('inverted_hexes'))} with repair, "
                            f"{_fmt(b.get('inverted_hexes'))} without")
     out += ["", "Models where repair changes the outcome:" + ("" if changed else " none.")] + changed
+    if noise:
+        out += ["", "Models whose outcome differs by mode although the repair left the input labels as they were "
+                "(it changed nothing, or was reverted): each mode has its own tet mesh and pytetwild's differ from "
+                "run to run, so the difference is the tets', not the repair's:"] + noise
     return out
+
+
+def _labels_left_alone(row) -> bool:
+    """Whether a repair-on run meshed its input labels: the repair was reverted or inserted and relabelled
+    nothing."""
+    if row.get("repair_reverted") in (True, "True", "true", 1):
+        return True
+    counts = [row.get("steps_inserted"), row.get("triangles_relabeled")]
+    return all(c not in (None, "") and float(c) == 0 for c in counts)
 
 
 def _figure(w, h):

@@ -330,3 +330,25 @@ def test_a_grid_mesh_kept_over_a_poorer_polycube_mesh_is_told_apart_from_a_fallb
     assert "| meshed by the grid fallback | 0/2 | 1/2 |" in md
     # the kitten's polycube route worked in both modes: repair changed the outcome of the ring only
     assert "**ring**: the polycube route succeeds only with repair on" in md and "**kitten**" not in md
+
+
+def test_an_outcome_that_differs_by_mode_where_the_repair_left_the_labels_is_not_put_on_the_repair():
+    from pipeline import bench_results
+
+    def record(model, mode, **summary):
+        return {"model": model, "mode": mode, "success": True, "failed_stage": None, "failure": None,
+                "summary": {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.9, "hex.inverted": 0,
+                            "repair.steps_inserted": 0, "repair.triangles_relabeled": 0, **summary}}
+
+    failed = {"fallback.stage": "polycube", "fallback.type": "UntangleError"}
+    records = [record("reverted", "on", **failed, **{"repair.reverted": True, "repair.triangles_relabeled": 40}),
+               record("reverted", "off"),
+               record("untouched", "on", **failed), record("untouched", "off"),
+               record("stepped", "on", **{"repair.steps_inserted": 2, "repair.triangles_relabeled": 37}),
+               record("stepped", "off", **failed)]
+    md = bench_results.results_markdown([bench_results.flat_row(r) for r in records], {"modes": ["on", "off"]}, {})
+    repair, noise = md.split("Models where repair changes the outcome:")[1].split("Models whose outcome differs")
+    assert "**stepped**: the polycube route succeeds only with repair on" in repair
+    assert "reverted" not in repair and "untouched" not in repair
+    assert "**reverted**: the polycube route succeeds only with repair off" in noise
+    assert "**untouched**: the polycube route succeeds only with repair off" in noise
