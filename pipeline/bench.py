@@ -232,7 +232,7 @@ def run_task(job: dict, cfg: dict, *, upstream: dict | None = None) -> dict:
                    failure=f"{upstream['failure']} (shared stage, same as {MODE_DIRS['on']})")
         return rec
     if upstream is not None:
-        share_stages(Path(upstream["run_abs"]), run, job["shared"])
+        share_stages(Path(upstream["run_abs"]), run, job["shared"], config=cfg)
     method = _reset_peak()
     track = _Track()
     failure = None
@@ -253,13 +253,14 @@ def run_task(job: dict, cfg: dict, *, upstream: dict | None = None) -> dict:
     return _record(job, failure, t0, peak, track.rows)
 
 
-def share_stages(src, dst, names) -> int:
+def share_stages(src, dst, names, *, config=None) -> int:
     """Hard-link (or copy) the committed stage folders ``names`` of run ``src`` into run ``dst``.
 
     A folder already holding the same cache key is left alone; returns how many were placed. Safe
     with hard links because stage folders are never modified in place (cache.StageWriter swaps in
     new folders). With the tet mesh, its refinement record (:data:`runner.TET_REFINEMENT_FILE`) is
-    copied too, or removed from ``dst`` when ``src`` has none: the other mode starts from the same mesh.
+    copied too, made to hold for ``dst``'s ``config`` (:func:`runner.adopt_tet_refinement`) when given,
+    or removed from ``dst`` when ``src`` has none: the other mode starts from the same mesh.
     """
     src, dst = Path(src), Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
@@ -283,7 +284,9 @@ def share_stages(src, dst, names) -> int:
     if registry.TET_STAGE in names:  # the shared tet mesh may be a refined one: its parameters go with it
         memo = src / runner.TET_REFINEMENT_FILE
         if memo.is_file():
-            write_json(dst / runner.TET_REFINEMENT_FILE, json.loads(memo.read_text()))
+            record = json.loads(memo.read_text())
+            write_json(dst / runner.TET_REFINEMENT_FILE,
+                       record if config is None else runner.adopt_tet_refinement(record, config))
         else:
             (dst / runner.TET_REFINEMENT_FILE).unlink(missing_ok=True)
     return placed

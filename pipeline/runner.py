@@ -579,6 +579,14 @@ def route_signature(config) -> str:
     return cache.stage_key("route", 1, route, {})
 
 
+def adopt_tet_refinement(memo: dict, config) -> dict:
+    """The remembered tet refinement ``memo`` made to hold for ``config``'s route (:func:`route_signature`),
+    for a run that starts on purpose from another run's tet mesh: the bench's repair-off mode starts from
+    its repair-on mode's, whose route differs by ``repair.enabled``; without this it would make and try
+    coarse tets of its own, and the two modes would compare on different tets."""
+    return {**memo, "route": route_signature(config)}
+
+
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:
     """"fresh" when ``folder`` holds the refined grid mesh of the run that fell back (its parameters differ
     from ``params`` only in :data:`registry.REFINED_PARAMS`, on the same inputs), else "stale": a rerun

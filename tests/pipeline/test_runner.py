@@ -219,6 +219,30 @@ def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monk
     assert summary["failed.stage"] == "c" and summary["fallback.grid_refinements"] == 1
 
 
+def test_a_run_started_from_another_runs_refined_tet_mesh_keeps_it(toy_fallback, monkeypatch, tmp_path):
+    from pipeline import bench
+    from pipeline import io as pipeline_io
+
+    monkeypatch.setattr(registry, "TET_STAGE", "a")
+    monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
+        (dict(params, scale=0.5 * params["scale"]), 0.5) if metrics["a.value"] > 0.3 else None))
+    src, out = toy_fallback
+    V = pipeline_io.load_input(str(src)).V
+    _run(src, out, [f"b.max_value={0.75 * V.max()}"])  # refines once
+    # the other run differs in a parameter of a stage on the route (as the bench's modes differ in
+    # repair.enabled): given its configuration, it adopts the shared finer mesh
+    other = [f"b.max_value={0.76 * V.max()}"]
+    adopted = tmp_path / "adopted"
+    bench.share_stages(out, adopted, ["input", "a"], config=config.load(None, other))
+    rows = _run(src, adopted, other).rows
+    assert [(r.name, r.status) for r in rows] == [("input", "cached"), ("a", "cached"), ("b", "computed"),
+                                                 ("c", "computed")]
+    # the record as it was made holds for its own route only: the other run tries the coarse mesh first
+    copied = tmp_path / "copied"
+    bench.share_stages(out, copied, ["input", "a"])
+    assert [r.name for r in _run(src, copied, other).rows] == ["input", "a", "b", "a", "b", "c"]
+
+
 def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback, monkeypatch, tmp_path):
     import json
 
