@@ -257,8 +257,8 @@ def _comparison(rows) -> list[str]:
     out += ["", "Models where repair changes the outcome:" + ("" if changed else " none.")] + changed
     if noise:
         out += ["", "Models whose outcome differs by mode although the repair left the input labels as they were "
-                "(it changed nothing, or was reverted): each mode has its own tet mesh and pytetwild's differ from "
-                "run to run, so the difference is the tets', not the repair's:"] + noise
+                "(it changed nothing, or was reverted): not the repair's doing; the two modes did not mesh the same "
+                "tets (their runs' tet refinement records differ) or a later stage is not deterministic:"] + noise
     return out
 
 
