@@ -219,14 +219,20 @@ def test_a_stage_that_fails_on_the_grid_mesh_gets_a_finer_one(toy_fallback, monk
     assert summary["failed.stage"] == "c" and summary["fallback.grid_refinements"] == 1
 
 
-def test_a_run_started_from_another_runs_refined_tet_mesh_keeps_it(toy_fallback, monkeypatch, tmp_path):
-    from pipeline import bench
-    from pipeline import io as pipeline_io
-
+@pytest.fixture
+def toy_refinement(toy_fallback, monkeypatch):
+    """The toy "tet mesh" is a's output, its "edge length" a's scale: b fails on scale 1, not on 0.5."""
     monkeypatch.setattr(registry, "TET_STAGE", "a")
     monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
         (dict(params, scale=0.5 * params["scale"]), 0.5) if metrics["a.value"] > 0.3 else None))
-    src, out = toy_fallback
+    return toy_fallback
+
+
+def test_a_run_started_from_another_runs_refined_tet_mesh_keeps_it(toy_refinement, tmp_path):
+    from pipeline import bench
+    from pipeline import io as pipeline_io
+
+    src, out = toy_refinement
     V = pipeline_io.load_input(str(src)).V
     _run(src, out, [f"b.max_value={0.75 * V.max()}"])  # refines once
     # the other run differs in a parameter of a stage on the route (as the bench's modes differ in
@@ -243,16 +249,12 @@ def test_a_run_started_from_another_runs_refined_tet_mesh_keeps_it(toy_fallback,
     assert [r.name for r in _run(src, copied, other).rows] == ["input", "a", "b", "a", "b", "c"]
 
 
-def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_fallback, monkeypatch, tmp_path):
+def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_refinement, monkeypatch, tmp_path):
     import json
 
     from pipeline import io as pipeline_io
 
-    # the toy "tet mesh" is a's output, its "edge length" a's scale: b fails on scale 1, not on scale 0.5
-    monkeypatch.setattr(registry, "TET_STAGE", "a")
-    monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
-        (dict(params, scale=0.5 * params["scale"]), 0.5) if metrics["a.value"] > 0.3 else None))
-    src, out = toy_fallback
+    src, out = toy_refinement
     V = pipeline_io.load_input(str(src)).V
     overrides = [f"b.max_value={0.75 * V.max()}"]
     res = _run(src, out, overrides)
