@@ -186,8 +186,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     config = grid_follows_voxelize(config)
     tet = registry.TET_STAGE
     base_tets = config.get(tet)
+    route = route_signature(config)
     if memo == "file":
-        memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"], route_signature(config))
+        memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"], route)
     if memo is not None:
         config = {**config, tet: memo["params"]}
     refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
@@ -205,7 +206,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         if finer is None:
             return None
         finer, factor = finer
-        memo = {"input_key": input_key, "base": base_tets, "route": route_signature(config), "params": finer,
+        memo = {"input_key": input_key, "base": base_tets, "route": route, "params": finer,
                 "pipeline.tet_refinements": refined.get("pipeline.tet_refinements", 0) + 1,
                 "pipeline.tet_edge_factor": refined.get("pipeline.tet_edge_factor", 1.0) * factor,
                 "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}"}

@@ -74,8 +74,7 @@ def capture_features(P, Q, X, E, *, reach: float = 1.0):
     e = np.unique(e, axis=0)
     h = float(np.mean(np.linalg.norm(P[e[:, 1]] - P[e[:, 0]], axis=1)))
     boundary = np.unique(Q)
-    corner_keys = set(_triple_keys(np.sort(Q[:, [[0, 1, 2], [1, 2, 3], [2, 3, 0], [3, 0, 1]]], axis=2).reshape(-1, 3),
-                                   len(P)).tolist())
+    corner_keys = quad_corner_keys(Q, len(P))
     tree = cKDTree(P[boundary])
     taken = np.zeros(len(P), dtype=bool)  # interior points of chains already found
     anchors: dict[int, int] = {}  # input end vertex -> hex point
@@ -88,13 +87,13 @@ def capture_features(P, Q, X, E, *, reach: float = 1.0):
         return anchors[v]
 
     for edges, ends in chains:
-        seg = X[edges]
-        length = float(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1).sum())
+        seg_length = np.linalg.norm(X[edges[:, 1]] - X[edges[:, 0]], axis=1)
+        length = float(seg_length.sum())
         verts = np.unique(edges)
-        radius = reach * h + 0.5 * float(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1).max())
+        radius = reach * h + 0.5 * float(seg_length.max())
         hits = tree.query_ball_point(X[verts], radius)
         near = boundary[np.unique(np.concatenate([np.asarray(i, dtype=np.int64) for i in hits]))]
-        d_near, c_near = _closest_on_segments(P[near], seg)
+        d_near, c_near = _closest_on_edges(P[near], X, edges)
         if len(ends) == 2:
             a, b = anchor(int(ends[0])), anchor(int(ends[1]))
             targets = {a: X[ends[0]], b: X[ends[1]]}
@@ -139,9 +138,11 @@ def _without_quad_turns(path, corner_keys, n):
     return path[keep]
 
 
-def _triple_keys(T, n):
-    T = np.asarray(T, dtype=np.int64)
-    return (T[:, 0] * n + T[:, 1]) * n + T[:, 2]
+def quad_corner_keys(Q, n):
+    """The set of keys ``(a * n + b) * n + c`` of every three corners a < b < c of a quad of ``Q`` (``n``
+    points): where a path a-b-c turns inside one quad (:func:`_without_quad_turns`)."""
+    T = np.sort(np.asarray(Q, dtype=np.int64)[:, [[0, 1, 2], [1, 2, 3], [2, 3, 0], [3, 0, 1]]], axis=2).reshape(-1, 3)
+    return set(((T[:, 0] * n + T[:, 1]) * n + T[:, 2]).tolist())
 
 
 def _cheapest_paths(P, e, nodes, d, a, b, *, loop, max_edges):
@@ -173,20 +174,14 @@ def _cheapest_paths(P, e, nodes, d, a, b, *, loop, max_edges):
     return paths
 
 
-def _closest_on_segments(points, seg, block: int = 2_000_000):
-    """(n,) distances from ``points`` to the nearest of the segments ``seg`` (m, 2, 3) and (n, 3) the closest
-    points, in blocks of about ``block`` point-segment pairs."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    d, c = np.zeros(len(points)), np.zeros((len(points), 3))
-    a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
-    ab2 = np.maximum(np.einsum("mk,mk->m", ab, ab), 1e-300)
-    step = max(1, block // max(1, len(seg)))
-    for s in range(0, len(points), step):
-        x = points[s:s + step, None, :]
-        t = np.clip(np.einsum("nmk,mk->nm", x - a[None], ab) / ab2, 0.0, 1.0)
-        foot = a[None] + t[..., None] * ab[None]
-        d2 = np.einsum("nmk,nmk->nm", x - foot, x - foot)
-        j = np.argmin(d2, axis=1)
-        rows = np.arange(len(j))
-        d[s:s + step], c[s:s + step] = np.sqrt(d2[rows, j]), foot[rows, j]
-    return d, c
+def _closest_on_edges(points, X, edges):
+    """(n,) distances from ``points`` to the nearest of the segments ``edges`` of ``X`` and (n, 3) the
+    closest points (libigl's AABB tree over the segments)."""
+    import igl
+
+    tree = igl.AABB()
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    edges = np.ascontiguousarray(edges, dtype=np.int64)
+    tree.init(X, edges)
+    d2, _, closest = tree.squared_distance(X, edges, np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3))
+    return np.sqrt(np.maximum(d2, 0.0)), closest

@@ -2,7 +2,7 @@
 import numpy as np
 
 from stages.mesh import hexmesh, shapes
-from stages.mesh.feature_capture import _without_quad_turns, capture_features, feature_chains
+from stages.mesh.feature_capture import _without_quad_turns, capture_features, feature_chains, quad_corner_keys
 from stages.postprocess import _input_feature_edges, postprocess
 from test_postprocess import hexes_of
 
@@ -53,7 +53,7 @@ def test_a_staircase_keeps_no_turn_inside_one_quad():
     # a 2 x 2 quad grid, points numbered row by row; the staircase 0-1-4-5-8 turns inside quads (0,1,4,3)
     # and (4,5,8,7): its points 1 and 5 go, the curve follows the diagonals 0-4-8
     Q = np.array([[0, 1, 4, 3], [1, 2, 5, 4], [3, 4, 7, 6], [4, 5, 8, 7]])
-    keys = {(a * 9 + b) * 9 + c for q in Q for a, b, c in
-            [sorted(t) for t in (q[[0, 1, 2]], q[[1, 2, 3]], q[[2, 3, 0]], q[[3, 0, 1]])]}
+    keys = quad_corner_keys(Q, 9)
+    assert (0 * 9 + 1) * 9 + 4 in keys and (0 * 9 + 1) * 9 + 2 not in keys
     assert _without_quad_turns(np.array([0, 1, 4, 5, 8]), keys, 9).tolist() == [0, 4, 8]
     assert _without_quad_turns(np.array([0, 1, 2]), keys, 9).tolist() == [0, 1, 2]  # straight: all kept
