@@ -45,18 +45,23 @@ def test_builtin_model_meshes_and_second_run_is_all_cache(tmp_path, capsys):
 
 
 def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_path):
-    """The built-in model's polycube mesh (min SJ about 0.97) against a floor of 0.995: the grid mesher
-    meshes it instead, and the summary says why; with the floor at 0 the polycube mesh comes back."""
+    """The built-in model's polycube mesh against a floor just above its own min SJ (which varies with
+    the machine's tet mesh, 0.97 to 0.995): the grid mesher meshes it instead, and the summary says
+    why; with the floor back at 0 the polycube mesh comes back."""
     _require_full_pipeline()
     out = tmp_path / "default"
-    assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0.995"]) == 0
-    s = _summary(out)
-    assert s["fallback.stage"] == "postprocess" and s["fallback.type"] == "LowQualityError"
-    assert "below pipeline.min_polycube_sj = 0.995" in s["fallback.error"]
-    assert s["hex.inverted"] == 0 and s["gridmesh.n_hex"] > 0 and (out / "07_gridmesh").is_dir()
     assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0"]) == 0
     s = _summary(out)
     assert "fallback.used" not in s and s["hex.min_scaled_jacobian"] > 0.9
+    floor = min(1.0, round(s["hex.min_scaled_jacobian"] + 1e-3, 3))
+    assert s["hex.min_scaled_jacobian"] < floor, "a polycube mesh of perfect cubes leaves no floor to break"
+    assert cli.main(["run", "--out", str(out), "-q", "--set", f"pipeline.min_polycube_sj={floor}"]) == 0
+    s = _summary(out)
+    assert s["fallback.stage"] == "postprocess" and s["fallback.type"] == "LowQualityError"
+    assert f"below pipeline.min_polycube_sj = {floor:g}" in s["fallback.error"]
+    assert s["hex.inverted"] == 0 and s["gridmesh.n_hex"] > 0 and (out / "07_gridmesh").is_dir()
+    assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0"]) == 0
+    assert "fallback.used" not in _summary(out)
 
 
 def _models():
