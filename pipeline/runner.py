@@ -81,7 +81,8 @@ TET_REFINEMENT_FILE = "tet_refinement.json"
 
 
 class _RefineTets(Exception):
-    """The polycube route failed on a tet mesh that may be refined: run again from the tet mesh."""
+    """The polycube route failed on a tet mesh that may be refined: run again from the tet mesh (``rows``:
+    the rows of every attempt so far, this one's included)."""
 
     def __init__(self, memo: dict, rows: list):
         super().__init__(memo["pipeline.refined_after"])
@@ -121,7 +122,7 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
         except _RefineTets as exc:
             write_json(Path(out) / TET_REFINEMENT_FILE, exc.memo)
             getattr(hooks, "refine_tets", lambda *_: None)(exc.memo)  # optional hook
-            prior += exc.rows
+            prior = exc.rows
             memo = exc.memo  # its count grows by one per attempt: the loop ends
         finally:
             side.close()
@@ -191,6 +192,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         memo = _tet_refinement(out, key, base_tets, config["pipeline"]["tet_refinements"], route)
     if memo is not None:
         config = {**config, tet: memo["params"]}
+        if not prior:  # a rerun: the attempts on coarser tets ran in the run that refined them
+            prior = [_recorded_row(out, r) for r in memo.get("attempts", ())]
     refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
     tet_refinements_left = config["pipeline"]["tet_refinements"] - refined.get("pipeline.tet_refinements", 0)
     input_key = key
@@ -209,8 +212,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         memo = {"input_key": input_key, "base": base_tets, "route": route, "params": finer,
                 "pipeline.tet_refinements": refined.get("pipeline.tet_refinements", 0) + 1,
                 "pipeline.tet_edge_factor": refined.get("pipeline.tet_edge_factor", 1.0) * factor,
-                "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}"}
-        return _RefineTets(memo, rows + attempt_rows)
+                "pipeline.refined_after": error if error.startswith(f"{stage_name}:") else f"{stage_name}: {error}",
+                "attempts": [_row_record(r) for r in prior + rows + attempt_rows]}
+        return _RefineTets(memo, prior + rows + attempt_rows)
 
     fallback = None  # {"fallback.stage": ..., ...} once the grid mesher stands in for the polycube route
     may_fall_back = (config["pipeline"]["fallback"] == "grid"
@@ -450,14 +454,12 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             result = stage.func(**kwargs, **params)
         except HexcubeError as exc:
             failure = {"failed.stage": stage.name, "failed.error": str(exc), "failed.type": type(exc).__name__}
-            retry = refine_tets(stage.name, str(exc), [])
+            wall = time.perf_counter() - t0
+            retry = refine_tets(stage.name, str(exc), [StageRow(stage.name, "failed", wall, folder)])
             if retry is not None:
-                wall = time.perf_counter() - t0
                 stage_store.remember_failure(folder, key, exc, wall)
-                retry.rows.append(StageRow(stage.name, "failed", wall, folder))
                 raise retry from None
             if contest is not None:  # the grid route failed: the polycube mesh stays
-                wall = time.perf_counter() - t0
                 stage_store.remember_failure(folder, key, exc, wall)
                 rows.append(StageRow(stage.name, "failed", wall, folder))
                 settle_contest(None, str(exc))
@@ -466,12 +468,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             if can_fall_back:
                 # the polycube route failed: the grid mesher takes over, the reason is kept in the summary
                 fallback = _fallback_info(stage.name, type(exc).__name__, str(exc))
-                wall = time.perf_counter() - t0
                 stage_store.remember_failure(folder, key, exc, wall)
                 stages_, index = fall_back(StageRow(stage.name, "failed", wall, folder)), 0
                 continue
             if can_refine:  # e.g. hexes stay inverted in a part thinner than a grid cell: a finer grid
-                wall = time.perf_counter() - t0
                 stage_store.remember_failure(folder, key, exc, wall)
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
@@ -580,12 +580,29 @@ def route_signature(config) -> str:
     return cache.stage_key("route", 1, route, {})
 
 
+def _row_record(row) -> dict:
+    """``row`` as the refinement record keeps an attempt on coarser tets (:func:`_recorded_row`)."""
+    return {"name": row.name, "status": row.status, "wall_s": row.wall_s, "folder": row.folder.name,
+            "metrics": row.metrics}
+
+
+def _recorded_row(out, record) -> StageRow:
+    """The :class:`StageRow` of an attempt on coarser tets from its ``record`` (:func:`_row_record`), for
+    a rerun from the refinement: its summary, report and stage table count that attempt's time as a fresh
+    run's do (the bench's cached passes would count the finer attempt only). It shows as cached."""
+    status = record["status"] if "cached" in record["status"] else (
+        "failed (cached)" if record["status"].startswith("failed") else "cached")
+    return StageRow(record["name"], status, float(record["wall_s"]), Path(out) / record["folder"],
+                    dict(record.get("metrics", {})))
+
+
 def adopt_tet_refinement(memo: dict, config) -> dict:
     """The remembered tet refinement ``memo`` made to hold for ``config``'s route (:func:`route_signature`),
     for a run that starts on purpose from another run's tet mesh: the bench's repair-off mode starts from
     its repair-on mode's, whose route differs by ``repair.enabled``; without this it would make and try
-    coarse tets of its own, and the two modes would compare on different tets."""
-    return {**memo, "route": route_signature(config)}
+    coarse tets of its own, and the two modes would compare on different tets. The other run's attempts
+    on coarser tets are not this run's: their times stay out of its summary."""
+    return {**{k: v for k, v in memo.items() if k != "attempts"}, "route": route_signature(config)}
 
 
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:

@@ -272,6 +272,12 @@ def test_a_failed_polycube_route_is_tried_again_on_a_finer_tet_mesh(toy_refineme
     calls = dict(toy_stages.CALLS)
     rerun = _run(src, out, overrides)
     assert set(statuses(rerun).values()) == {"cached"} and toy_stages.CALLS == calls
+    # and counts the attempt on the coarse mesh, as the run that made it did
+    assert [(r.name, r.status) for r in rerun.rows] == [
+        ("input", "cached"), ("a", "cached"), ("b", "failed (cached)"), ("a", "cached"), ("b", "cached"),
+        ("c", "cached")]
+    assert [r.wall_s for r in rerun.rows[1:]] == pytest.approx([r.wall_s for r in res.rows[1:]])
+    assert json.loads((out / "summary.json").read_text())["time.a"] == pytest.approx(summary["time.a"])
     assert [state for _, state, _ in runner.status(out, config.load(None, overrides))] == ["fresh"] * 4
     assert json.loads((out / "summary.json").read_text())["pipeline.tet_refinements"] == 1
     # a forced rerun of one stage runs on the finer mesh, whose outputs are cached
