@@ -50,7 +50,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 29
+VERSION = 30
 
 
 @dataclass(frozen=True)
@@ -216,18 +216,16 @@ def postprocess(
         Finishing the relaxed candidates only lost hexme_i03o (0.410 -> 0.328) and i12o (0.124 -> 0.061),
         which the unrelaxed candidates keep. 0 disables.
     capture : bool
-        Opt-in: before a candidate is untangled, put chains of its boundary edges onto the input's sharp
+        Opt-in: after a candidate is untangled, put chains of its boundary edges onto the input's sharp
         feature curves that no hex edge follows (a chamfer whose two sides got one label, a grid mesh's
         staircase; :func:`stages.mesh.feature_capture.capture_features`), untangle the interior to them,
-        and put back the captured points of hexes that stay inverted (:data:`CAPTURE_ROUNDS`); the
+        and put back the captured points of hexes that the capture inverts (:data:`CAPTURE_ROUNDS`); the
         chains then count as feature curves in smoothing. Measured on fresh runs of the bench config
-        (min / mean SJ / Hausdorff, off -> on): hexme_i12o_s5's kept grid mesh 0.440 / 0.867 / 1.29 % ->
-        0.485 / 0.848 / 0.97 %, cinolib_cubespikes 0.645 / 0.952 / 0.51 % -> 0.654 / 0.952 / 0.45 %,
-        hexme_i03o_m3's polycube mesh 0.212 / 0.893 / 1.22 % -> 0.404 / 0.847 / 1.19 %, hexme_n03o
-        unchanged (0.536 / 0.960 / 2.23 %), the bench's grid meshes of hexme_s07o and n10o no better
-        (Hausdorff 1.63 -> 1.69 %, 3.22 -> 3.13 %, min SJ lower); the untangling to the captured curves costs time
-        (postprocess of n03o 43 s -> 115 s, i12o 190 s -> 298 s) and the means drop, so it is off by
-        default.
+        (min / mean SJ / Hausdorff, off -> on): hexme_n03o's polycube mesh 0.086 / 0.979 / 1.73 % -> 0.427 /
+        0.958 / 1.83 % (kept instead of its grid mesh), n10o's 0.323 / 0.914 / 1.44 % -> 0.390 / 0.914 /
+        1.44 %, hexme_i12o_s5's kept grid mesh 0.467 / 0.848 / 1.31 % -> 0.484 / 0.828 / 1.21 %; the
+        untangling to the captured curves costs time (postprocess of n10o 68 s -> 136 s) and the means
+        drop, so it is off by default.
     project : bool
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
@@ -416,12 +414,12 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
     on_surface[Q.ravel()] = True
     untangled = False
     captured = np.zeros((0, 2), dtype=np.int64)
-    if capture and len(Q):
-        P, captured, untangled = _capture(P, H, Q, on_surface, projector, untangle_rounds, untangle_iterations)
     sj = scaled_jacobian(P, H)
     if untangle and len(H):
-        P, sj, again = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
-                                      iterations=untangle_iterations)
+        P, sj, untangled = untangle_hexes(P, H, sj, on_surface, rounds=untangle_rounds,
+                                          iterations=untangle_iterations)
+    if capture and len(Q):
+        P, sj, captured, again = _capture(P, H, Q, sj, on_surface, projector, untangle_rounds, untangle_iterations)
         untangled |= again
     kind, curve_graph = _classify_boundary(P, Q, projector, cos_feat, captured)
     done = 0
@@ -445,35 +443,37 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
 CAPTURE_ROUNDS = 3
 
 
-def _capture(P, H, Q, on_surface, projector, rounds, iterations):
-    """``P`` with the input's feature curves captured (:func:`stages.mesh.feature_capture.capture_features`)
-    and the interior untangled to them; the captured points of hexes that stay inverted go back where
-    they were, and their curve edges are dropped (:data:`CAPTURE_ROUNDS` times, then all of them).
-    Returns (P, captured curve edges, whether the untangler moved the interior)."""
-    P0 = P
+def _capture(P, H, Q, sj, on_surface, projector, rounds, iterations):
+    """``P`` (untangled, scaled Jacobians ``sj``) with the input's feature curves captured
+    (:func:`stages.mesh.feature_capture.capture_features`) and the interior untangled to them; the
+    captured points of hexes that the capture inverts (inverted now, not before) go back where they
+    were, and their curve edges are dropped (:data:`CAPTURE_ROUNDS` times, then all of them).
+    Returns (P, sj, captured curve edges, whether the untangler moved the interior)."""
+    P0, sj0 = P, sj
+    inverted_before = sj0 <= 0
     P, captured = capture_features(P, Q, projector.X, projector.E)
     moved = np.any(P != P0, axis=1)
     untangled = False
     for attempt in range(CAPTURE_ROUNDS + 1):
         if not moved.any():
-            return P0, np.zeros((0, 2), dtype=np.int64), False
+            break
         sj = scaled_jacobian(P, H)
         if (sj <= 0).any():
             P, sj, kept = untangle_hexes(P, H, sj, on_surface, rounds=rounds, iterations=iterations)
             untangled |= kept
-        bad = sj <= 0
-        if not bad.any():
-            return P, captured, untangled
+        bad = (sj <= 0) & ~inverted_before
+        if not bad.any() and np.sum(sj <= 0) <= np.sum(inverted_before):
+            return P, sj, captured, untangled
         back = np.zeros(len(P), dtype=bool)
         back[H[bad].ravel()] = True
         back &= moved
         if attempt == CAPTURE_ROUNDS or not back.any():
             back = moved
         P = np.where(back[:, None], P0, P)
-        P[~on_surface] = P0[~on_surface]  # the interior starts again from the raw mesh
+        P[~on_surface] = P0[~on_surface]  # the interior starts again from the untangled mesh
         moved &= ~back
         captured = captured[~back[captured].any(axis=1)]
-    return P0, np.zeros((0, 2), dtype=np.int64), False
+    return P0, sj0, np.zeros((0, 2), dtype=np.int64), False
 
 
 def _polish(candidate, X, F, target, sweeps, release_below, project, projector):

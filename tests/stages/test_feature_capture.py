@@ -57,3 +57,14 @@ def test_a_staircase_keeps_no_turn_inside_one_quad():
     assert (0 * 9 + 1) * 9 + 4 in keys and (0 * 9 + 1) * 9 + 2 not in keys
     assert _without_quad_turns(np.array([0, 1, 4, 5, 8]), keys, 9).tolist() == [0, 4, 8]
     assert _without_quad_turns(np.array([0, 1, 2]), keys, 9).tolist() == [0, 1, 2]  # straight: all kept
+
+
+def test_capture_is_kept_where_a_fold_it_did_not_make_stays():
+    # a box corner pushed inside the box turns its hex inside out whatever the interior does; the
+    # capture, which did not make that fold, still puts the cut edge back
+    P, H, X, F, on_edge = cut_box()
+    corner = np.flatnonzero(np.all(np.isclose(P, 0.0), axis=1))
+    P[corner] = 0.15
+    r = postprocess(P, H, X, F, padding="off", capture=True, slide_rings=0, smoothing=False, optimize=False,
+                    allow_inverted=True)
+    assert np.allclose(r.P[on_edge, :2], SIZE[:2], atol=1e-9)
