@@ -462,7 +462,7 @@ def _capture(P, H, Q, sj, on_surface, projector, rounds, iterations):
             P, sj, kept = untangle_hexes(P, H, sj, on_surface, rounds=rounds, iterations=iterations)
             untangled |= kept
         bad = (sj <= 0) & ~inverted_before
-        if not bad.any() and np.sum(sj <= 0) <= np.sum(inverted_before):
+        if not bad.any():
             return P, sj, captured, untangled
         back = np.zeros(len(P), dtype=bool)
         back[H[bad].ravel()] = True
