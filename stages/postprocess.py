@@ -50,7 +50,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 30
+VERSION = 31
 
 
 @dataclass(frozen=True)
@@ -576,7 +576,7 @@ def _smooth(P, H, Q, projector, kind, curve_graph, on_surface, sj, iterations, s
 
 def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus, sweeps, target, release_below,
               project, *, mean_weight: float = opt.MEAN_WEIGHT, haus_ref=None, haus_slack: float = 0.05,
-              haus_floor: float = 0.001, attempts: int = 4):
+              haus_floor: float = 0.001, attempts: int = 4, trade_gain: float = 0.1, trade_floor: float = 0.003):
     """Min-SJ pattern search (stages/mesh/hex_optimize.py) with the boundary kept on the input surface.
 
     A boundary slide near an input corner that no hex corner reached moves the hex surface further from
@@ -588,7 +588,11 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     min SJ 0.087 -> 0.154 at 0.14 %; fertility's grid mesh 0.142 -> 0.179; hexme_s11o 0.255 -> 0.262 at
     0.39 % instead of 0.33 %; postprocess rerun on the bench's raw meshes, the other 13 models with a
     Hausdorff distance below 2 % as they were). ``haus`` is P's distance; the allowance is measured from
-    ``haus_ref`` (default ``haus``). Returns (P, sj, hausdorff_rel).
+    ``haus_ref`` (default ``haus``). A guard can cost much: the first, unguarded search is kept after all
+    when its minimum is ``trade_gain`` above the guarded result's and its distance within ``trade_floor``
+    of the diagonal above the reference (hexme_s07o_notch's polycube mesh, 0.18 %: min SJ 0.174 guarded,
+    0.627 at 0.11 % unguarded; as a plain floor of 0.003, the kitten's traded 0.2 % for +0.002 and
+    hexme_n10o's fell from 0.21 to 0.03). Returns (P, sj, hausdorff_rel).
     """
     from scipy.spatial import cKDTree
 
@@ -601,13 +605,16 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
         edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
         boundary = np.unique(Q)
         tree = cKDTree(P[boundary])
+        unguarded = None
         for _ in range(attempts):
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
                                           target, release_below, True, frozen, mean_weight)
             d_hex, d, diag = surface_distances(P2, T, X, F)  # d: of the input vertices X[used]
             haus2 = relative_hausdorff(d_hex, d, diag)  # = hausdorff_rel(P2, T, X, F)
+            if unguarded is None:
+                unguarded = (P2, sj2, haus2)
             if haus2 <= limit:
-                return P2, sj2, haus2
+                return _traded(unguarded, (P2, sj2, haus2), ref + trade_floor, trade_gain)
             far = d > limit * diag
             if not far.any():  # the excess is a hex point off the input: no input vertex to guard
                 break
@@ -615,7 +622,17 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
                 frozen[boundary[near]] = True
     P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below,
                                 False, frozen, mean_weight)
+    if project and len(Q) and unguarded is not None:
+        return _traded(unguarded, (P, sj, haus), ref + trade_floor, trade_gain)
     return P, sj, haus
+
+
+def _traded(unguarded, guarded, max_haus, gain):
+    """The ``unguarded`` search result (P, sj, hausdorff_rel) when it is within ``max_haus`` and its minimum
+    scaled Jacobian ``gain`` above the ``guarded`` one's, else ``guarded``."""
+    if unguarded[2] <= max_haus and unguarded[1].min() >= guarded[1].min() + gain:
+        return unguarded
+    return guarded
 
 
 def _released(sj, H, on_surface, feature, below):

@@ -364,6 +364,18 @@ def test_the_polish_raises_the_mean_and_never_lowers_the_minimum(curved):
             assert q.mean_scaled_jacobian > first.mean_scaled_jacobian + 0.003
 
 
+def test_a_guard_that_costs_much_minimum_gives_way_to_the_unguarded_search():
+    """_traded: the unguarded search (P, sj, Hausdorff) wins only with both a real gain and a distance
+    within the bound; either missing, the guarded result stays."""
+    from stages.postprocess import _traded
+
+    P = np.zeros((1, 3))
+    guarded = (P, np.array([0.17, 0.9]), 0.0018)
+    assert _traded((P, np.array([0.63, 0.9]), 0.0011), guarded, 0.0048, 0.1)[1].min() == 0.63
+    assert _traded((P, np.array([0.25, 0.9]), 0.0011), guarded, 0.0048, 0.1) is guarded  # gain 0.08
+    assert _traded((P, np.array([0.63, 0.9]), 0.0050), guarded, 0.0048, 0.1) is guarded  # too far
+
+
 def closest_on(X, F, points):
     import igl
 
