@@ -18,7 +18,8 @@
 4. Min-SJ optimisation: the points of the hexes below ``optimize_target`` search for the move that most
    raises the minimum SJ of their hexes (stages/mesh/hex_optimize.py; interior points in 3D, surface
    points in their tangent plane then onto the input, feature-curve points along the curve), keeping
-   the Hausdorff distance within 5 % of what it was; a second search may free the feature points of the
+   the Hausdorff distance within 5 % of what it was (or 0.3 % of the diagonal more, where the guard
+   would cost 0.1 of minimum SJ); a second search may free the feature points of the
    worst hexes to leave their curve (``release_features_below``). Smoothing pulls towards the mean
    shape; this aims at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50,
    cube_minus_sphere 0.28 -> 0.54, the kitten 0.017 -> 0.079).
