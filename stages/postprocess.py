@@ -598,6 +598,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
     from scipy.spatial import cKDTree
 
     frozen = np.zeros(len(P), dtype=bool)
+    unguarded = None  # the first search's (P, sj, hausdorff_rel), when the boundary slides
     if project and len(Q):
         T = quads_to_triangles(Q)
         used = np.unique(F)
@@ -606,7 +607,6 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
         edge = float(np.mean(np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1)))
         boundary = np.unique(Q)
         tree = cKDTree(P[boundary])
-        unguarded = None
         for _ in range(attempts):
             P2, sj2, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps,
                                           target, release_below, True, frozen, mean_weight)
@@ -623,7 +623,7 @@ def _optimize(P, H, Q, X, F, projector, kind, curve_graph, on_surface, sj, haus,
                 frozen[boundary[near]] = True
     P, sj, _ = _optimize_points(P, H, Q, projector, kind, curve_graph, on_surface, sj, sweeps, target, release_below,
                                 False, frozen, mean_weight)
-    if project and len(Q) and unguarded is not None:
+    if unguarded is not None:
         return _traded(unguarded, (P, sj, haus), ref + trade_floor, trade_gain)
     return P, sj, haus
 
