@@ -23,6 +23,8 @@
    worst hexes to leave their curve (``release_features_below``). Smoothing pulls towards the mean
    shape; this aims at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50,
    cube_minus_sphere 0.28 -> 0.54, the kitten 0.017 -> 0.079).
+5. Polishes of the kept mesh: the min-SJ search again, scored by the mean as much (``polish_target``),
+   then the interior points alone for the mean, no hex going below a floor (``mean_polish``).
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
@@ -51,7 +53,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 31
+VERSION = 32
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,8 @@ def postprocess(
     release_features_below: float = 0.2,
     optimize_sweeps: int = 30,
     polish_target: float = 0.9,
+    mean_polish: bool = True,
+    mean_polish_floor: float = 0.5,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
     relax_sweeps: int = 10,
@@ -195,6 +199,17 @@ def postprocess(
         -> 0.332, i03o 0.382 -> 0.398 (Hausdorff 2.29 -> 1.80 %); below 0.2 only, it changed one of
         these five; below 0.9 (every polished hex), the means rose by up to another 0.015 but the minima
         fell on fertility's grid mesh (0.271 -> 0.187) and hexme_n05o (0.503 -> 0.456).
+    mean_polish : bool
+        With ``optimize``, last, the interior points of the kept mesh move to raise the mean scaled Jacobian of their hexes
+        (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`):
+        a move may lower a hex, but not below ``mean_polish_floor`` nor below the mesh's minimum. The
+        boundary stays where it is, so the Hausdorff distance does not change. The searches before it
+        may not lower the worst hex of a point, which holds the mean where a point's hexes are all good
+        but unequal. Postprocess on the 27 raw meshes kept by the bench run of ad40132, mean SJ: higher
+        on all (the kitten 0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 ->
+        0.934), no minimum lower.
+    mean_polish_floor : float
+        The scaled Jacobian below which the mean polish lowers no hex (the mesh's minimum, where higher).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -283,6 +298,8 @@ def postprocess(
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
+    if optimize and mean_polish and len(best["H"]):
+        best = _mean_polish(best, mean_polish_floor)
     q = best["quality"]
     if len(best["Q"]):
         q = replace(q, distance_p99_rel=distance_quantile_rel(best["P"], quads_to_triangles(best["Q"]), X, F))
@@ -489,6 +506,21 @@ def _polish(candidate, X, F, target, sweeps, release_below, project, projector):
                             c["sj"], c["quality"].hausdorff_rel, sweeps, target, release_below, project,
                             mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
     return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+
+
+def _mean_polish(candidate, floor):
+    """The finished ``candidate`` with its interior points moved to raise the mean SJ of their hexes, no
+    hex going below ``floor`` or the candidate's minimum (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`)."""
+    c = candidate
+    mobility = np.where(c["on_surface"], opt.FIXED, opt.FREE).astype(np.int8)
+
+    def directions(Z, ids):
+        none = np.zeros((len(ids), 3))
+        return opt.pattern_directions(mobility[ids], none, none)
+
+    P, sj, _ = opt.raise_mean_jacobian(c["P"], c["H"], c["sj"], mobility, directions, lambda Z, ids, k: Z,
+                                       floor=max(float(floor), float(c["sj"].min())))
+    return dict(c, P=P, sj=sj, quality=_quality(sj, c["quality"].hausdorff_rel))
 
 
 def _quality(sj, haus):

@@ -86,8 +86,23 @@ def independent_sets(incidence, ids, *, seed: int = 0):
     return sets
 
 
+def raise_mean_jacobian(P, H, sj, mobility, directions, project, *, floor: float, sweeps: int = 40,
+                        step: float = 0.1, min_step: float = 1.0 / 256.0):
+    """Move every movable point to raise the mean scaled Jacobian of its hexes, none of them going below
+    ``floor`` or, where one already is, below the lowest of them (the same pattern search as
+    :func:`raise_min_jacobian`, scored by the mean alone). With ``floor`` at least the mesh's minimum, the
+    minimum never decreases. Returns (P, sj, sweeps_done).
+
+    Shorter and finer steps than the min-SJ search's: the mean gains by small moves of points whose hexes
+    are all fair (hexme_i10o_simp's grid mesh, postprocess defaults otherwise: mean SJ 0.876 -> 0.884
+    with that search's steps, 0.885 starting at 0.1, 0.889 stopping at 1/256 of the edge length too)."""
+    return raise_min_jacobian(P, H, sj, mobility, directions, project, target=np.inf, sweeps=sweeps, step=step,
+                              min_step=min_step, mean_weight=1.0, floor=floor)
+
+
 def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float = 0.5, sweeps: int = 30,
-                       step: float = 0.25, min_step: float = 1.0 / 64.0, mean_weight: float = MEAN_WEIGHT):
+                       step: float = 0.25, min_step: float = 1.0 / 64.0, mean_weight: float = MEAN_WEIGHT,
+                       floor: float | None = None):
     """Move the points of hexes with scaled Jacobian below ``target`` to raise the local minimum SJ.
 
     Parameters
@@ -103,6 +118,9 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
     step, min_step : float, initial step and the step below which a point stops, relative to the mean
         length of the hex edges at the point.
     mean_weight : float, weight of the mean SJ of a point's hexes in its score (the minimum dominates).
+    floor : float or None, None: a move may not lower the worst hex of its point. A number: it may, down
+        to ``floor`` (or the old worst, where that is lower), and the score is the weighted mean alone
+        (:func:`raise_mean_jacobian`).
 
     Returns
     -------
@@ -117,6 +135,7 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
     scale = _point_edge_length(P, H)
     length = step * scale
     slot = np.full(nP, -1)
+    low_weight = 1.0 if floor is None else 0.0
     done = 0
     for _ in range(sweeps):
         local = vertex_min_jacobian(sj, H, nP)
@@ -137,9 +156,11 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
                 low = np.full(len(S), np.inf)
                 np.minimum.at(low, owner, values)
                 inverted = np.bincount(owner, values <= 0, minlength=len(S))
-                return low, inverted, low + mean_weight * np.bincount(owner, values, minlength=len(S)) / count
+                return low, inverted, low_weight * low + mean_weight * np.bincount(owner, values, minlength=len(S)) / count
 
             base_low, base_inverted, best = score(sj[hexes])
+            if floor is not None:
+                base_low = np.minimum(base_low, floor)
             start = P[S].copy()
             best_pos, best_sj = start.copy(), sj[hexes].copy()
             for k in range(trial_dirs.shape[1]):

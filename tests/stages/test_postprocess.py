@@ -351,7 +351,7 @@ def test_the_min_sj_optimiser_raises_the_minimum_and_keeps_the_surface(curved):
 def test_the_polish_raises_the_mean_and_never_lowers_the_minimum(curved):
     m, X, F = curved
     for padding in ("on", "off"):
-        kw = dict(padding=padding)
+        kw = dict(padding=padding, mean_polish=False)
         smoothed = postprocess(m.P, m.H, X, F, optimize=False, **kw).metrics.hex
         first = postprocess(m.P, m.H, X, F, polish_target=0.0, **kw).metrics.hex
         polished = postprocess(m.P, m.H, X, F, **kw)
@@ -455,3 +455,21 @@ def test_the_ends_of_a_feature_chain_are_surface_points_not_corners(box):
     # with every sharp edge of the box, its eight corners are fixed and its edge points follow the curves
     kind, _ = pp._classify_boundary(m.P, Q, SurfaceProjector(X, F, E), cos)
     assert (kind == 2).sum() == 8 and (kind == 1).sum() > 0
+
+
+def test_the_mean_polish_raises_the_mean_inside_and_leaves_the_boundary(curved):
+    m, X, F = curved
+    for padding in ("on", "off"):
+        before = postprocess(m.P, m.H, X, F, padding=padding, mean_polish=False)
+        after = postprocess(m.P, m.H, X, F, padding=padding)
+        qb, qa = before.metrics.hex, after.metrics.hex
+        assert qa.min_scaled_jacobian >= qb.min_scaled_jacobian - 1e-12
+        assert qa.mean_scaled_jacobian >= qb.mean_scaled_jacobian - 1e-12
+        if padding == "on":  # measured: mean 0.9224 -> 0.9276 (unpadded: no move gains)
+            assert qa.mean_scaled_jacobian > qb.mean_scaled_jacobian + 0.003
+        assert np.allclose(scaled_jacobian(after.P, after.H), after.sj)
+        assert np.array_equal(after.H, before.H)
+        Q, _ = hexmesh.boundary_quads(after.H)
+        b = np.unique(Q)
+        assert np.array_equal(after.P[b], before.P[b])  # only interior points move
+        assert qa.hausdorff_rel == pytest.approx(qb.hausdorff_rel, abs=1e-12)

@@ -70,6 +70,37 @@ def test_the_minimum_and_the_inverted_count_never_get_worse():
         assert np.sum(sj1 <= 0) <= np.sum(sj0 <= 0)
 
 
+def test_the_mean_search_raises_the_mean_and_keeps_every_hex_above_its_floor():
+    P, H = grid(4)
+    mobility = interior_only(P, H)
+    rng = np.random.default_rng(5)
+    inner = mobility == opt.FREE
+    for floor in (0.5, 0.8):
+        moved = P.copy()
+        moved[inner] += rng.uniform(-0.3, 0.3, size=(inner.sum(), 3))
+        sj0 = scaled_jacobian(moved, H)
+        P1, sj1, sweeps = opt.raise_mean_jacobian(moved, H, sj0, mobility, free_directions, stay, floor=floor)
+        assert sweeps > 0
+        assert np.allclose(sj1, scaled_jacobian(P1, H))
+        assert sj1.mean() > sj0.mean() + 0.05  # measured 0.79 -> 0.99 (floor 0.5)
+        assert sj1.min() >= min(floor, sj0.min()) - 1e-12
+        assert np.array_equal(P1[~inner], moved[~inner])
+
+
+def test_the_mean_search_may_lower_a_hex_down_to_its_floor_but_not_the_minimum():
+    # one free point: hexes 0.9+ around it may drop towards the floor where the mean gains, never below it
+    P, H = grid(2)
+    mobility = interior_only(P, H)
+    centre = np.flatnonzero(mobility == opt.FREE)
+    moved = P.copy()
+    moved[centre] += [0.25, 0.1, 0.0]
+    sj0 = scaled_jacobian(moved, H)
+    for floor in (0.0, 0.6, 1.0):
+        _, sj1, _ = opt.raise_mean_jacobian(moved, H, sj0, mobility, free_directions, stay, floor=floor)
+        assert sj1.min() >= min(floor, sj0.min()) - 1e-12
+        assert sj1.mean() >= sj0.mean() - 1e-12
+
+
 def test_a_point_sliding_in_a_face_stays_on_it():
     # the bottom face z = 0 of a 4^3 grid is the surface; one of its points is pushed sideways
     P, H = grid(4)
