@@ -24,7 +24,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import face_normals, mean_edge_length, tet_volumes
 
-VERSION = 4
+VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,11 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         mean boundary edge length (as the voxelize stage does for a polycube).
     min_count : int
         With neither ``size`` nor ``target_count``, h is made smaller where the mean boundary edge
-        length gives fewer than about this many hexes (padding included), as voxelize's ``min_count``
-        (which a run passes on when the grid mesher sets none of the three); 0: the edge length.
+        length gives fewer than this many grid cells, vol / h^3 (the padding layer comes on top), as
+        voxelize's ``min_count`` counts the polycube's cells (which a run passes on when the grid mesher
+        sets none of the three); 0: the edge length. Counted with the padding, as until 2026-12-23, the
+        same count gave a grid mesh half the cells of a polycube mesh, nine tenths of its hexes in the
+        padding layer and the layer under it, and a mean SJ of 0.87-0.88 (see the README).
     depth : float
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float
@@ -86,17 +89,14 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     T = checks.as_simplices(T, 4, len(X), name="T")
     F = checks.as_simplices(F, 3, len(X), name="F")
 
-    def size_for(count):
-        return _cell_size_for(count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
-
     if size > 0:
         h = float(size)
     elif target_count > 0:
-        h = size_for(target_count)
+        h = _cell_size_for(target_count, tet_volumes(X, T).sum(), face_normals(X, F)[1].sum())
     else:
         h = mean_edge_length(X, F)
         if min_count > 0:
-            h = min(h, size_for(min_count))
+            h = min(h, (tet_volumes(X, T).sum() / min_count) ** (1.0 / 3.0))
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
     n = np.ceil((hi - lo) / h).astype(np.int64) + 1
     if np.prod(n) > max_cells:

@@ -91,8 +91,9 @@ def test_default_size_is_the_mean_edge_and_target_count_sets_it():
         b = gm.gridmesh(X, T, F, target_count=count)
         assert abs(b.metrics.n_hex - count) < 0.2 * count, (count, b.metrics.n_hex)
         assert b.metrics.n_padding > 0.3 * b.metrics.n_hex  # a sphere this coarse is mostly its boundary
-    floor = gm.gridmesh(X, T, F, min_count=3000)  # the default size gives fewer: the minimum decides
-    assert floor.metrics.size < a.metrics.size and abs(floor.metrics.n_hex - 3000) < 0.2 * 3000
+    floor = gm.gridmesh(X, T, F, min_count=1500)  # the default size gives fewer: the minimum decides
+    assert floor.metrics.size < a.metrics.size
+    assert abs(floor.metrics.n_cells - 1500) < 0.2 * 1500  # cells: the padding layer comes on top
     assert gm.gridmesh(X, T, F, min_count=10).metrics.size == a.metrics.size
 
 
