@@ -200,10 +200,10 @@ def postprocess(
         these five; below 0.9 (every polished hex), the means rose by up to another 0.015 but the minima
         fell on fertility's grid mesh (0.271 -> 0.187) and hexme_n05o (0.503 -> 0.456).
     mean_polish : bool
-        With ``optimize``, last, the interior points of the kept mesh move to raise the mean scaled Jacobian of their hexes
-        (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`):
-        a move may lower a hex, but not below ``mean_polish_floor`` nor below the mesh's minimum. The
-        boundary stays where it is, so the Hausdorff distance does not change. The searches before it
+        With ``optimize``, last, the interior points of the kept mesh move to raise the mean scaled
+        Jacobian of their hexes (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`): a move may lower
+        a hex, but not below ``mean_polish_floor`` nor below the mesh's minimum. The boundary stays
+        where it is, so the Hausdorff distance does not change. The searches before it
         may not lower the worst hex of a point, which holds the mean where a point's hexes are all good
         but unequal. Postprocess on the 27 raw meshes kept by the bench run of ad40132, mean SJ: higher
         on all (the kitten 0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 ->

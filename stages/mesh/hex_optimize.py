@@ -156,7 +156,8 @@ def raise_min_jacobian(P, H, sj, mobility, directions, project, *, target: float
                 low = np.full(len(S), np.inf)
                 np.minimum.at(low, owner, values)
                 inverted = np.bincount(owner, values <= 0, minlength=len(S))
-                return low, inverted, low_weight * low + mean_weight * np.bincount(owner, values, minlength=len(S)) / count
+                mean = np.bincount(owner, values, minlength=len(S)) / count
+                return low, inverted, low_weight * low + mean_weight * mean
 
             base_low, base_inverted, best = score(sj[hexes])
             if floor is not None:
