@@ -203,11 +203,11 @@ def postprocess(
         With ``optimize``, last, the interior points of the kept mesh move to raise the mean scaled
         Jacobian of their hexes (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`): a move may lower
         a hex, but not below ``mean_polish_floor`` nor below the mesh's minimum. The boundary stays
-        where it is, so the Hausdorff distance does not change. The searches before it
-        may not lower the worst hex of a point, which holds the mean where a point's hexes are all good
-        but unequal. Postprocess on the 27 raw meshes kept by the bench run of ad40132, mean SJ: higher
-        on all (the kitten 0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 ->
-        0.934), no minimum lower.
+        where it is, so the Hausdorff distance does not change. The searches before it may not lower the
+        worst hex of a point, which holds the mean where a point's hexes are all good but unequal.
+        Postprocess on the 27 raw meshes kept by the bench run of ad40132, mean SJ: higher on all (the
+        kitten 0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 -> 0.934), no
+        minimum lower.
     mean_polish_floor : float
         The scaled Jacobian below which the mean polish lowers no hex (the mesh's minimum, where higher).
     slide_rings : int

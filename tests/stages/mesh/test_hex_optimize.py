@@ -87,18 +87,22 @@ def test_the_mean_search_raises_the_mean_and_keeps_every_hex_above_its_floor():
         assert np.array_equal(P1[~inner], moved[~inner])
 
 
-def test_the_mean_search_may_lower_a_hex_down_to_its_floor_but_not_the_minimum():
-    # one free point: hexes 0.9+ around it may drop towards the floor where the mean gains, never below it
+def test_the_mean_search_keeps_its_floor_and_gains_more_below_a_point_s_worst_hex():
+    # one free point: with a floor under its worst hex a move may lower that hex on the way to a better
+    # mean; with floor 1.0 no move may (the rule of raise_min_jacobian), and the search stops short
     P, H = grid(2)
     mobility = interior_only(P, H)
     centre = np.flatnonzero(mobility == opt.FREE)
     moved = P.copy()
     moved[centre] += [0.25, 0.1, 0.0]
     sj0 = scaled_jacobian(moved, H)
+    means = {}
     for floor in (0.0, 0.6, 1.0):
         _, sj1, _ = opt.raise_mean_jacobian(moved, H, sj0, mobility, free_directions, stay, floor=floor)
         assert sj1.min() >= min(floor, sj0.min()) - 1e-12
         assert sj1.mean() >= sj0.mean() - 1e-12
+        means[floor] = sj1.mean()
+    assert means[0.6] > means[1.0] + 0.01  # measured 0.9995 against 0.9826
 
 
 def test_a_point_sliding_in_a_face_stays_on_it():
