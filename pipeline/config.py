@@ -28,13 +28,14 @@ def _extra_tables():
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
                                             "max_polycube_hausdorff": (0.0, None),
-                                            "compare_grid_below": (0.0, 1.0)})}
+                                            "compare_grid_below": (0.0, 1.0), "contest_mean_sj": (0.0, 1.0),
+                                            "contest_hausdorff": (0.0, None)})}
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
                      max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
-                     grid_alongside: bool = True):
+                     contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01, grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.
 
     Parameters
@@ -66,10 +67,16 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     compare_grid_below : float
         A polycube mesh that meets those bounds but whose minimum scaled Jacobian is below this is
         compared with the grid mesh of the same tets (``fallback = 'grid'`` only): the grid mesher and
-        postprocess run too, and the better mesh is kept, by postprocess's rule (the higher min scaled
-        Jacobian unless the two are within 0.02, then the higher mean). The other mesh stays in
-        ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh is
-        reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no comparison.
+        postprocess run too, and the mesh that comes nearer the targets is kept
+        (:func:`stages.postprocess.closer_to_targets`: no inverted hex first, then the product of the
+        shares reached of this min SJ, ``contest_mean_sj`` and ``contest_hausdorff``). The other mesh
+        stays in ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh
+        is reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no
+        comparison.
+    contest_mean_sj : float
+        The mean scaled Jacobian target of that comparison (0: left out of it).
+    contest_hausdorff : float
+        Its Hausdorff distance target, over the bbox diagonal (0: left out of it).
     grid_alongside : bool
         When the polycube route's mapped-back mesh has inverted hexes, the grid route (gridmesh, then
         postprocess on its mesh) runs meanwhile in a child process on a second core, because such a

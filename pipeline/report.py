@@ -317,10 +317,12 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
         if "contest.grid_error" in contest:
             text += f", but failed (<code>{_e(contest['contest.grid_error'])}</code>); the polycube mesh is kept."
         else:
-            figures = ", ".join(f"{label} {float(contest[f'contest.runner_up.hex.{m}']):.3g}"
-                                for m, label in (("min_scaled_jacobian", "min SJ"), ("mean_scaled_jacobian", "mean"))
+            figures = ", ".join(f"{label} {scale * float(contest[f'contest.runner_up.hex.{m}']):.3g}{unit}"
+                                for m, label, scale, unit in (("min_scaled_jacobian", "min SJ", 1, ""),
+                                                              ("mean_scaled_jacobian", "mean", 1, ""),
+                                                              ("hausdorff_rel", "Hausdorff", 100, " %"))
                                 if f"contest.runner_up.hex.{m}" in contest)
-            text += (f" and the better mesh is kept. The {'polycube' if contest['contest.kept'] == 'grid' else 'grid'} "
+            text += (f" and the mesh nearer the quality targets is kept. The {'polycube' if contest['contest.kept'] == 'grid' else 'grid'} "
                      f"mesh ({figures}) is in <code>{_e(contest.get('contest.runner_up_folder', ''))}</code>; "
                      "<code>pipeline.compare_grid_below = 0</code> keeps any polycube mesh that meets the bounds.")
     elif fell_back:

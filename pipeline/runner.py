@@ -14,7 +14,7 @@ from . import alongside, cache, io, registry, report, reports, stage_store
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
-from stages.postprocess import better
+from stages.postprocess import closer_to_targets
 
 #: the metrics of the runner-up mesh that the summary keeps (``contest.runner_up.<metric>``)
 CONTEST_METRICS = ("hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.below_0_2",
@@ -265,7 +265,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         the grid route failed with ``error``) in the stage's folder, the other in its runner-up twin."""
         nonlocal fallback
         poly = contest
-        grid_wins = grid_row is not None and better(_quality(grid_row.metrics), _quality(poly.metrics))
+        grid_wins = grid_row is not None and closer_to_targets(_quality(grid_row.metrics), _quality(poly.metrics),
+                                                               **_contest_targets(config["pipeline"]))
         winner, loser = (grid_row, poly) if grid_wins else (poly, grid_row)
         main = keep_in_main(poly.name, winner.folder)
         runner_up = reports.runner_up_folder(main)
@@ -530,18 +531,30 @@ def grid_follows_voxelize(config) -> dict:
 
 
 def _quality(metrics) -> SimpleNamespace:
-    """The hex-quality figures that :func:`stages.postprocess.better` compares, from stage ``metrics``."""
+    """The hex-quality figures that :func:`stages.postprocess.closer_to_targets` compares, from stage
+    ``metrics`` (no Hausdorff distance: None)."""
     return SimpleNamespace(inverted=metrics.get("hex.inverted", 0),
                            min_scaled_jacobian=metrics["hex.min_scaled_jacobian"],
-                           mean_scaled_jacobian=metrics["hex.mean_scaled_jacobian"])
+                           mean_scaled_jacobian=metrics["hex.mean_scaled_jacobian"],
+                           hausdorff_rel=metrics.get("hex.hausdorff_rel"))
+
+
+def _contest_targets(options) -> dict:
+    """The targets that the comparison of the polycube and the grid mesh scores against, from the
+    ``pipeline`` options: the min SJ below which it starts, ``contest_mean_sj``, ``contest_hausdorff``."""
+    return {"min_sj": options["compare_grid_below"], "mean_sj": options["contest_mean_sj"],
+            "hausdorff": options["contest_hausdorff"]}
 
 
 def _contest_verdict(grid_row, poly_row) -> str:
     """``fallback.error`` of a run that kept the grid mesh because it beat the polycube mesh."""
-    g, p = grid_row.metrics, poly_row.metrics
-    return (f"{poly_row.name}: the grid mesh (min SJ {g['hex.min_scaled_jacobian']:.3f}, mean "
-            f"{g['hex.mean_scaled_jacobian']:.3f}) beats the polycube mesh (min SJ {p['hex.min_scaled_jacobian']:.3f}, "
-            f"mean {p['hex.mean_scaled_jacobian']:.3f})")
+    def figures(m):
+        haus = m.get("hex.hausdorff_rel")
+        return (f"min SJ {m['hex.min_scaled_jacobian']:.3f}, mean {m['hex.mean_scaled_jacobian']:.3f}"
+                + ("" if haus is None else f", Hausdorff {100 * haus:.2f} %"))
+
+    return (f"{poly_row.name}: the grid mesh ({figures(grid_row.metrics)}) beats the polycube mesh "
+            f"({figures(poly_row.metrics)})")
 
 
 def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:

@@ -423,6 +423,38 @@ def better(a: HexQuality, b: HexQuality) -> bool:
     return a.mean_scaled_jacobian > b.mean_scaled_jacobian
 
 
+def target_score(q, *, min_sj: float, mean_sj: float, hausdorff: float) -> float:
+    """How near mesh quality ``q`` comes to the targets: the product over min SJ, mean SJ and Hausdorff
+    distance (``q.hausdorff_rel``; a target <= 0 or a figure that is None is left out) of the share of
+    each target reached, at most 1: value / target for the scaled Jacobians, target / value for the
+    distance. 1 meets all three; half the min SJ target and twice the distance target cost the same."""
+    score = 1.0
+    for value, target, higher_is_better in ((q.min_scaled_jacobian, min_sj, True),
+                                            (q.mean_scaled_jacobian, mean_sj, True),
+                                            (getattr(q, "hausdorff_rel", None), hausdorff, False)):
+        if value is None or target <= 0:
+            continue
+        share = value / target if higher_is_better else target / max(value, 1e-300)
+        score *= min(1.0, max(0.0, share))
+    return score
+
+
+def closer_to_targets(a, b, **targets) -> bool:
+    """Whether mesh quality ``a`` beats ``b`` for a user who wants every target of :func:`target_score`:
+    no inverted hex first, then the higher score, then (equal scores) :func:`better`.
+
+    The min-SJ-first rule of :func:`better` suits candidates of one mesh (padded or not), whose boundaries
+    fit the input alike; between a polycube and a grid mesh, which cut the input's features off
+    differently, it kept hexme_n10o's grid mesh (min / mean SJ / Hausdorff 0.260 / 0.903 / 3.25 %, its
+    cylinder rim rounded off) over the polycube mesh (0.234 / 0.909 / 1.25 %; bench of 2026-12-23)."""
+    if (a.inverted == 0) != (b.inverted == 0):
+        return a.inverted == 0
+    sa, sb = target_score(a, **targets), target_score(b, **targets)
+    if not np.isclose(sa, sb, rtol=1e-9, atol=0.0):
+        return sa > sb
+    return better(a, b)
+
+
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
             untangle_iterations, optimize_sweeps, optimize_target, release_features_below, capture, project,
             cos_feat, projector):

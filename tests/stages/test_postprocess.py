@@ -10,7 +10,7 @@ from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
 from stages.mesh.untangle import hex_reference_edge
-from stages.postprocess import MIN_SJ_TIE, HexQuality, better, postprocess
+from stages.postprocess import MIN_SJ_TIE, HexQuality, better, closer_to_targets, postprocess, target_score
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
 from test_mapback import ballish
@@ -90,6 +90,32 @@ def test_min_sj_within_the_tie_goes_to_the_higher_mean():
     assert better(unpadded, far)  # a clearly lower minimum loses whatever the rest
     assert better(quality(0.01, 500, 0.5), quality(0.5, 0, 0.99, inverted=1))  # no inverted hex first
     assert not better(unpadded, unpadded)  # ties keep the first candidate
+
+
+def test_the_contest_keeps_the_mesh_nearer_the_targets():
+    def quality(min_sj, mean, haus, inverted=0):
+        return HexQuality(count=100, min_scaled_jacobian=min_sj, mean_scaled_jacobian=mean, inverted=inverted,
+                          below_0_2=0, hausdorff_rel=haus)
+
+    targets = {"min_sj": 0.3, "mean_sj": 0.9, "hausdorff": 0.01}
+    assert target_score(quality(0.5, 0.95, 0.005), **targets) == 1.0
+    assert target_score(quality(0.15, 0.95, 0.005), **targets) == pytest.approx(0.5)
+    assert target_score(quality(0.5, 0.95, 0.02), **targets) == pytest.approx(0.5)
+    assert target_score(quality(-0.2, 0.95, 0.005), **targets) == 0.0
+    assert target_score(quality(0.15, 0.45, None), **targets) == pytest.approx(0.25)  # no distance measured
+    assert target_score(quality(0.15, 0.45, 0.02), min_sj=0.3, mean_sj=0.0, hausdorff=0.0) == pytest.approx(0.5)
+    # the bench of 2026-12-23 (polycube, grid): hexme_n10o's grid mesh rounds its cylinder rim off and
+    # loses; the bunny's polycube mesh is at min SJ 0.120 and loses, as do the kitten's and i04o's
+    cases = {"n10o": ((0.234, 0.909, 0.0125), (0.260, 0.903, 0.0325), False),
+             "bunny": ((0.120, 0.869, 0.0224), (0.258, 0.897, 0.0317), True),
+             "kitten": ((0.080, 0.859, 0.0151), (0.565, 0.896, 0.0089), True),
+             "i04o": ((0.221, 0.928, 0.0270), (0.471, 0.879, 0.0159), True)}
+    for name, (poly, grid, grid_wins) in cases.items():
+        assert closer_to_targets(quality(*grid), quality(*poly), **targets) == grid_wins, name
+        assert closer_to_targets(quality(*poly), quality(*grid), **targets) != grid_wins, name
+    assert closer_to_targets(quality(0.01, 0.5, 0.5), quality(0.5, 0.99, 0.001, inverted=1), **targets)
+    # equal scores (both meet every target): postprocess's rule decides
+    assert closer_to_targets(quality(0.6, 0.95, 0.001), quality(0.5, 0.99, 0.001), **targets)
 
 
 def test_smoothing_never_lowers_the_minimum(curved):
