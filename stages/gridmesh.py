@@ -2,7 +2,7 @@
 
 Cells of a regular grid whose centres lie inside the surface are kept, then made *well-composed*
 (every 2x2x2 block of cells has face-connected filled and empty parts, so the cell set's boundary is a
-2-manifold) by removing cells; each boundary point of the cell set goes along its normal onto the
+2-manifold) by removing or filling cells, whichever changes less volume; each boundary point of the cell set goes along its normal onto the
 surface, and one padding hex per boundary quad joins it to an inner copy under the surface. The
 postprocess stage then releases folds, untangles and smooths as it does for a polycube mesh. Interior
 hexes are exact cubes, so only the padding layer and its neighbours are distorted; sharp features that
@@ -24,7 +24,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import face_normals, mean_edge_length, tet_volumes
 
-VERSION = 5
+VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ class GridMetrics:
     size: float                  # cell edge h
     n_cells: int                 # grid cells kept (before padding)
     n_removed_for_manifold: int  # cells removed to make the cell set well-composed
+    n_added_for_manifold: int    # cells filled to make it well-composed (``fill_cells``)
     n_padding: int               # padding hexes (one per boundary quad of the cell set)
     n_hex: int
     min_sj: float                # 8-corner scaled Jacobian of the raw hexes
@@ -47,7 +48,7 @@ class GridResult:
 
 
 def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: int = 0, depth: float = 0.0,
-             layer: float = 0.3, max_cells: int = 20_000_000) -> GridResult:
+             layer: float = 0.3, fill_cells: bool = True, max_cells: int = 20_000_000) -> GridResult:
     """All-hex mesh of the volume bounded by F from a regular grid plus one padding layer.
 
     Parameters
@@ -71,6 +72,12 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float
         Minimum thickness of the padding layer along the normal, relative to h.
+    fill_cells : bool
+        Make the cell set well-composed by filling cells too, where that changes less volume than
+        removing them (:func:`well_composed` with each cell's share inside the surface). Removing only,
+        as until 2026-12-23, cut off parts joined to the rest by an edge of cells: the grid mesh of
+        cinolib_bunny kept a Hausdorff distance of 3.2 % (a bump 1.3 cells from its hexes), 1.5 % with
+        this; hexme_i05o_m5 1.7 % -> 1.3 %; see the README.
     max_cells : int
         Limit on the candidate cells of the bounding box (memory guard).
 
@@ -112,7 +119,9 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     sd, _, _, _ = igl.signed_distance(centres, X, F64, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
     cells = (sd <= -depth * h).reshape(tuple(n))
     n_before = int(cells.sum())
-    cells = well_composed(cells)
+    inside = _shares_inside(centres, sd, h, X, F64) if fill_cells else None
+    cells = well_composed(cells, inside=None if inside is None else inside.reshape(tuple(n)))
+    n_added = int((cells & ~(sd <= -depth * h).reshape(tuple(n))).sum())
     if not cells.any():
         raise StageFailedError(f"no grid cell of size {h:.4g} fits inside the surface; lower the size.")
     P, H = cell_hexes(cells, origin, h)
@@ -130,7 +139,8 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     P = np.vstack([P, S])
     H = np.vstack([H, pad])
     sj = scaled_jacobian(P, H)
-    metrics = GridMetrics(size=h, n_cells=int(cells.sum()), n_removed_for_manifold=n_before - int(cells.sum()),
+    metrics = GridMetrics(size=h, n_cells=int(cells.sum()),
+                          n_removed_for_manifold=n_before + n_added - int(cells.sum()), n_added_for_manifold=n_added,
                           n_padding=len(pad), n_hex=len(H), min_sj=float(sj.min()), mean_sj=float(sj.mean()),
                           n_inverted=int((sj <= 0).sum()))
     return GridResult(P=P, H=H, metrics=metrics)
@@ -146,6 +156,26 @@ def _cell_size_for(count, volume, area) -> float:
     roots = np.roots([float(volume), STAIRCASE_AREA * float(area), 0.0, -float(count)])
     inv_h = max(r.real for r in roots if abs(r.imag) < 1e-9 * max(abs(r), 1.0) and r.real > 0)
     return 1.0 / float(inv_h)
+
+
+#: samples per cell edge for a cell's share inside the surface (27 points)
+SHARE_SAMPLES = 3
+
+
+def _shares_inside(centres, sd, h, X, F64):
+    """Each cell's share of volume inside the surface (cells of edge ``h`` at ``centres``, whose centres
+    are at signed distance ``sd``): 1 or 0 for the cells the surface does not cross, else the share of
+    :data:`SHARE_SAMPLES` ^ 3 points of the cell inside (fast winding number)."""
+    import igl
+
+    share = (sd <= 0).astype(np.float64)
+    cut = np.flatnonzero(np.abs(sd) < 0.5 * np.sqrt(3.0) * h)  # within half a cell diagonal
+    sub = ((np.arange(SHARE_SAMPLES) + 0.5) / SHARE_SAMPLES - 0.5) * h
+    offsets = np.stack(np.meshgrid(sub, sub, sub, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = (centres[cut, None, :] + offsets[None]).reshape(-1, 3)
+    d, _, _, _ = igl.signed_distance(points, X, F64, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
+    share[cut] = (d.reshape(len(cut), -1) <= 0).mean(axis=1)
+    return share
 
 
 def _surface_points(P, Q, on, X, F64, *, max_distance):
@@ -208,22 +238,47 @@ def _block_fixes():
 _BLOCK_OK, _BLOCK_REMOVAL = _block_fixes()
 
 
-def well_composed(cells, max_passes: int = 50):
-    """Copy of the boolean cell grid with cells removed until every 2x2x2 block is well-composed (its
-    filled and its empty cells each face-connected): then the boundary of the cell set is a 2-manifold
-    (no two cells sharing only an edge or a vertex). Removal only, so the set stays inside its start."""
+#: passes of :func:`well_composed` that may fill cells; removal alone, which only shrinks the set, ends
+#: what they leave (a block filled by one pass can be broken by its neighbour's fix)
+FILL_PASSES = 20
+
+
+def well_composed(cells, max_passes: int = 50, inside=None):
+    """Copy of the boolean cell grid changed until every 2x2x2 block is well-composed (its filled and
+    its empty cells each face-connected): then the boundary of the cell set is a 2-manifold (no two
+    cells sharing only an edge or a vertex).
+
+    Without ``inside``, cells are removed only, so the set stays inside its start. With ``inside`` (each
+    cell's share of volume inside the shape, the grid's shape), a broken block is mended by removing
+    its fewest filled cells or by filling its fewest empty ones, whichever changes less volume (the
+    removed cells' shares against the filled cells' shares outside; a tie removes), for the first
+    :data:`FILL_PASSES` passes."""
     c = np.pad(np.asarray(cells, dtype=bool), 1)
+    share = None if inside is None else np.pad(np.asarray(inside, dtype=np.float64), 1)
     offsets = list(product((0, 1), repeat=3))
-    for _ in range(max_passes):
-        m = c.shape
-        code = np.zeros(tuple(k - 1 for k in m), dtype=np.int64)
-        for b, (i, j, k) in enumerate(offsets):
-            code |= c[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k].astype(np.int64) << b
+
+    def blocks(grid, b):  # the grid's values at corner b of every block
+        i, j, k = offsets[b]
+        m = grid.shape
+        return grid[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k]
+
+    for p in range(max_passes):
+        code = np.zeros(tuple(k - 1 for k in c.shape), dtype=np.int64)
+        for b in range(8):
+            code |= blocks(c, b).astype(np.int64) << b
         bad = ~_BLOCK_OK[code]
         if not bad.any():
             return c[1:-1, 1:-1, 1:-1].copy()
         rem = _BLOCK_REMOVAL[code] * bad
-        for b, (i, j, k) in enumerate(offsets):
-            hit = (rem >> b & 1).astype(bool)
-            c[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k][hit] = False
-    raise StageFailedError(f"the grid cells are not well-composed after {max_passes} removal passes.")
+        if share is not None and p < FILL_PASSES:
+            fill = _BLOCK_REMOVAL[255 ^ code] * bad  # the block's empty cells are the complement's filled
+            lost = sum((rem >> b & 1) * blocks(share, b) for b in range(8))
+            gained = sum((fill >> b & 1) * (1.0 - blocks(share, b)) for b in range(8))
+            filling = gained < lost
+            rem[filling] = 0
+            fill[~filling] = 0
+            for b in range(8):
+                blocks(c, b)[(fill >> b & 1).astype(bool)] = True
+        for b in range(8):
+            blocks(c, b)[(rem >> b & 1).astype(bool)] = False
+    raise StageFailedError(f"the grid cells are not well-composed after {max_passes} passes.")

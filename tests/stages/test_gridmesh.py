@@ -49,6 +49,47 @@ def test_random_cell_sets_end_well_composed():
     assert well_composed_everywhere(out) and not (out & ~cells).any() and out.sum() > 0.3 * cells.sum()
 
 
+@pytest.mark.parametrize("gap_share, kept", [(0.4, 3), (0.0, 1)])
+def test_a_broken_block_is_filled_where_that_changes_less_volume(gap_share, kept):
+    cells = np.zeros((2, 2, 1), dtype=bool)
+    cells[0, 0, 0] = cells[1, 1, 0] = True  # touching along an edge
+    inside = np.where(cells, 1.0, gap_share)
+    out = gm.well_composed(cells, inside=inside)  # fill one gap cell (0.6 outside) or lose a cell (1.0)
+    assert out.sum() == kept and well_composed_everywhere(out)
+    assert out[cells].all() == (kept == 3)  # filling keeps both cells
+
+
+def test_random_cell_sets_with_shares_end_well_composed():
+    rng = np.random.default_rng(5)
+    share = rng.random((9, 8, 7))
+    out = gm.well_composed(share > 0.4, inside=share)
+    assert well_composed_everywhere(out) and (out & ~(share > 0.4)).any()
+
+
+def _diagonal_rod(width):
+    V, F = shapes.box((8.0, width, width), edge=0.3)
+    c = np.sqrt(0.5)
+    return V @ np.array([[c, c, 0.0], [-c, c, 0.0], [0.0, 0.0, 1.0]]).T, F
+
+
+def test_a_rod_across_the_cells_is_kept_by_filling():
+    from stages.mesh.hex_quality import quads_to_triangles, surface_distances
+
+    V, F = _diagonal_rod(1.2)  # its cells' centres inside touch along edges only
+    X, T = fan_tets(V, F)
+
+    def distance(r):
+        return surface_distances(r.P, quads_to_triangles(boundary_quads(r.H)[0]), V, F)[1].max()
+
+    removed = gm.gridmesh(X, T, F, size=1.0, fill_cells=False)
+    assert removed.metrics.n_cells == 1 and distance(removed) > 6.0  # the rod but a cell is gone
+    filled = gm.gridmesh(X, T, F, size=1.0)
+    assert filled.metrics.n_added_for_manifold > 0 and filled.metrics.n_removed_for_manifold == 0
+    assert filled.metrics.n_cells > 8 and distance(filled) < 0.5
+    q = postprocess(filled.P, filled.H, V, F).metrics.hex
+    assert q.inverted == 0 and q.hausdorff_rel < 0.06
+
+
 def test_block_table_accepts_exactly_the_well_composed_blocks():
     assert gm._BLOCK_OK[0] and gm._BLOCK_OK[255] and gm._BLOCK_OK[0b00000011]  # two face neighbours
     assert not gm._BLOCK_OK[0b10000001]                                         # opposite corners
