@@ -2,11 +2,12 @@
 
 Cells of a regular grid whose centres lie inside the surface are kept, then made *well-composed*
 (every 2x2x2 block of cells has face-connected filled and empty parts, so the cell set's boundary is a
-2-manifold) by removing or filling cells, whichever changes less volume; each boundary point of the cell set goes along its normal onto the
-surface, and one padding hex per boundary quad joins it to an inner copy under the surface. The
-postprocess stage then releases folds, untangles and smooths as it does for a polycube mesh. Interior
-hexes are exact cubes, so only the padding layer and its neighbours are distorted; sharp features that
-are not grid-aligned are rounded, and parts thinner than a cell are lost.
+2-manifold) by removing or filling cells, whichever changes less volume; each boundary point of the
+cell set goes along its normal onto the surface, and one padding hex per boundary quad joins it to an
+inner copy under the surface. The postprocess stage then releases folds, untangles and smooths as it
+does for a polycube mesh. Interior hexes are exact cubes, so only the padding layer and its neighbours
+are distorted; sharp features that are not grid-aligned are rounded, and parts thinner than a cell are
+lost.
 
 References: Schneiders 1996 (grid-based hex meshing); Mitchell & Tautges 1995 (pillowing);
 Latecki 1997 (well-composed sets).
@@ -252,7 +253,7 @@ def well_composed(cells, max_passes: int = 50, inside=None):
     cell's share of volume inside the shape, the grid's shape), a broken block is mended by removing
     its fewest filled cells or by filling its fewest empty ones, whichever changes less volume (the
     removed cells' shares against the filled cells' shares outside; a tie removes), for the first
-    :data:`FILL_PASSES` passes."""
+    :data:`FILL_PASSES` passes, then by removal only for up to ``max_passes`` more."""
     c = np.pad(np.asarray(cells, dtype=bool), 1)
     share = None if inside is None else np.pad(np.asarray(inside, dtype=np.float64), 1)
     offsets = list(product((0, 1), repeat=3))
@@ -262,7 +263,8 @@ def well_composed(cells, max_passes: int = 50, inside=None):
         m = grid.shape
         return grid[i:m[0] - 1 + i, j:m[1] - 1 + j, k:m[2] - 1 + k]
 
-    for p in range(max_passes):
+    fill_passes = 0 if share is None else FILL_PASSES
+    for p in range(fill_passes + max_passes):
         code = np.zeros(tuple(k - 1 for k in c.shape), dtype=np.int64)
         for b in range(8):
             code |= blocks(c, b).astype(np.int64) << b
@@ -270,7 +272,7 @@ def well_composed(cells, max_passes: int = 50, inside=None):
         if not bad.any():
             return c[1:-1, 1:-1, 1:-1].copy()
         rem = _BLOCK_REMOVAL[code] * bad
-        if share is not None and p < FILL_PASSES:
+        if p < fill_passes:
             fill = _BLOCK_REMOVAL[255 ^ code] * bad  # the block's empty cells are the complement's filled
             lost = sum((rem >> b & 1) * blocks(share, b) for b in range(8))
             gained = sum((fill >> b & 1) * (1.0 - blocks(share, b)) for b in range(8))
@@ -281,4 +283,4 @@ def well_composed(cells, max_passes: int = 50, inside=None):
                 blocks(c, b)[(fill >> b & 1).astype(bool)] = True
         for b in range(8):
             blocks(c, b)[(rem >> b & 1).astype(bool)] = False
-    raise StageFailedError(f"the grid cells are not well-composed after {max_passes} passes.")
+    raise StageFailedError(f"the grid cells are not well-composed after {fill_passes + max_passes} passes.")
