@@ -30,6 +30,7 @@ COLUMNS = (
     ("inverted_hexes", ("hex.inverted",)),
     ("hexes_sj_below_0_2", ("hex.below_0_2",)),
     ("hausdorff_rel", ("hex.hausdorff_rel",)),
+    ("hausdorff_vertices_rel", ("hex.hausdorff_vertices_rel",)),  # at the input's vertices only
     ("distance_p99_rel", ("hex.distance_p99_rel",)),
     ("fallback", ("fallback.stage",)),   # the polycube-route stage whose failure the grid mesher covered
     ("fallback_type", ("fallback.type",)),  # GridMeshBetter: the grid mesh beat a poor polycube mesh
@@ -142,8 +143,10 @@ def results_markdown(rows, meta, plots) -> str:
     if any(m.endswith(REMEMBERED_PEAK) for m in methods):
         memory += "; a run whose stages all came from the cache shows the peak of the run that computed them"
     lines += ["", "Times are the stages' compute wall times in seconds (a cached stage counts with its original "
-              "time). Peak memory: " + memory + ". Hausdorff is relative "
-              "to the bounding-box diagonal. Each model name links to its run report."]
+              "time). Peak memory: " + memory + ". Hausdorff (the input surface sampled "
+              "about a quarter of a hex edge apart) and dist p99 (all but 1 % of the input's area within it of "
+              "the hex surface) are relative to the bounding-box diagonal. Each model name links to its run "
+              "report."]
     for mode in modes:
         mrows = [r for r in rows if r["mode"] == mode]
         lines += ["", f"## {title[mode]}", "",

@@ -28,8 +28,10 @@
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
-triangulated hex boundary and the input surface, vertex-sampled both ways (libigl point-to-surface
-distances), divided by the bbox diagonal of the input surface.
+triangulated hex boundary and the input surface (libigl point-to-surface distances), divided by the
+bbox diagonal of the input surface: the hex boundary sampled at its points, the input surface at its
+vertices while candidates are compared and, for the kept mesh's figures, about a quarter of a hex edge
+apart (:func:`stages.mesh.hex_quality.sampled_surface_fit`).
 """
 from __future__ import annotations
 
@@ -47,13 +49,13 @@ from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
 from .mesh.feature_capture import capture_features
 from .mesh.processes import can_fork_two
-from .mesh.hex_quality import (distance_quantile_rel, hausdorff_rel, quads_to_triangles, relative_hausdorff,
+from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, sampled_surface_fit,
                                scaled_jacobian, surface_distances, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals
 from .mesh.untangle import untangle_hexes
 
-VERSION = 32
+VERSION = 33
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,10 @@ class HexQuality:
     #: the kept mesh only, 0 on the other candidates): the Hausdorff distance is one worst point, this
     #: says how the surface fits
     distance_p99_rel: float = 0.0
+    #: the kept mesh's hausdorff_rel and distance_p99_rel sample the input surface about a quarter of a
+    #: hex edge apart (:data:`FIT_SAMPLE_SPACING`); this is its Hausdorff distance at the input's
+    #: vertices, as the candidates' (and every mesh's until 2026-12-23) is measured
+    hausdorff_vertices_rel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -302,7 +308,10 @@ def postprocess(
         best = _mean_polish(best, mean_polish_floor)
     q = best["quality"]
     if len(best["Q"]):
-        q = replace(q, distance_p99_rel=distance_quantile_rel(best["P"], quads_to_triangles(best["Q"]), X, F))
+        Pk, Qk = best["P"], best["Q"]
+        spacing = FIT_SAMPLE_SPACING * float(np.mean(np.linalg.norm(Pk[Qk] - Pk[np.roll(Qk, 1, axis=1)], axis=2)))
+        haus, p99 = sampled_surface_fit(Pk, quads_to_triangles(Qk), X, F, spacing)
+        q = replace(q, hausdorff_rel=haus, distance_p99_rel=p99, hausdorff_vertices_rel=q.hausdorff_rel)
     if q.inverted and not allow_inverted:
         raise StageFailedError(
             f"postprocess: {q.inverted} of {q.count} hexes remain inverted (scaled Jacobian <= 0, min "
@@ -383,6 +392,11 @@ def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):
         layer = "full" if chosen.all() else "selective"
         jobs.append(job(layer, *hexmesh.pillow(P, H, offset=offset, quads=chosen), options))
     return jobs
+
+
+#: spacing of the input-surface samples for the kept mesh's fit (hausdorff_rel, distance_p99_rel), over
+#: the hex boundary's mean edge length
+FIT_SAMPLE_SPACING = 0.25
 
 
 #: min scaled Jacobians closer than this count as a tie between the padded and the unpadded mesh, which

@@ -143,21 +143,53 @@ def relative_hausdorff(dA, dB, diag):
     return max(float(dA.max(initial=0.0)), float(dB.max(initial=0.0))) / diag
 
 
-def distance_quantile_rel(PA, FA, VB, FB, q: float = 0.99):
-    """Area-weighted ``q`` quantile of the distances from surface B to surface A, / bbox diagonal of B.
+#: most lattice divisions of one triangle's edge in :func:`surface_samples` (a memory guard)
+MAX_SAMPLE_DIVISIONS = 64
 
-    The distances are those of B's vertices (:func:`surface_distances`), each weighted by a third of the
-    area of its triangles, so the figure says how much of B lies within it of A (0.99: all but 1 % of the
-    area), where the Hausdorff distance is the one worst vertex.
-    """
-    _, dB, diag = surface_distances(PA, FA, VB, FB)
-    VB, FB = np.asarray(VB, dtype=np.float64), np.asarray(FB, dtype=np.int64)
-    _, area = face_normals(VB, FB)
-    weight = np.bincount(FB.ravel(), np.repeat(area / 3.0, 3), minlength=len(VB))[np.unique(FB)]
+
+def surface_samples(V, F, spacing: float):
+    """Points covering the triangle surface (V, F) about ``spacing`` apart, and their area weights.
+
+    Each triangle gets the barycentric lattice of k + 1 points per edge, its corners included, with k
+    = ceil(longest edge / spacing) (at most :data:`MAX_SAMPLE_DIVISIONS`); each of its points weighs
+    its area over their count. Returns (points (n, 3), weights (n,))."""
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    tri = V[F]
+    longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    k = np.clip(np.ceil(longest / spacing), 1, MAX_SAMPLE_DIVISIONS).astype(np.int64)
+    _, area = face_normals(V, F)
+    points, weights = [], []
+    for divisions in np.unique(k):  # a few distinct counts; each is one vectorised lattice
+        a, b = np.meshgrid(np.arange(divisions + 1), np.arange(divisions + 1), indexing="ij")
+        inside = a + b <= divisions
+        bary = np.stack([a[inside], b[inside], divisions - a[inside] - b[inside]], axis=1) / divisions
+        sel = k == divisions
+        points.append(np.einsum("sj,fjd->fsd", bary, tri[sel]).reshape(-1, 3))
+        weights.append(np.repeat(area[sel] / len(bary), len(bary)))
+    return np.vstack(points), np.concatenate(weights)
+
+
+def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99):
+    """(Hausdorff distance, area-weighted ``q`` quantile of the distance from B to A), both / the bbox
+    diagonal of B, with B sampled ``spacing`` apart (:func:`surface_samples`) and A at its vertices.
+
+    The vertex-sampled measure (:func:`hausdorff_rel`, and until 2026-12-23 the quantile) misses what lies
+    between B's vertices: a CAD input of a few large triangles whose edge between two corners the hex
+    surface cuts off (hexme_i10o_simp's grid mesh in the 2026-12-23 bench: 0.73 % at the vertices, 1.43 %
+    sampled at a quarter of a hex edge)."""
+    import igl
+
+    PA, VB = np.asarray(PA, dtype=np.float64), np.asarray(VB, dtype=np.float64)
+    FA, FB = np.asarray(FA, dtype=np.int64), np.asarray(FB, dtype=np.int64)
+    ub = np.unique(FB)
+    diag = float(np.linalg.norm(VB[ub].max(axis=0) - VB[ub].min(axis=0)))
+    samples, weight = surface_samples(VB, FB, spacing)
+    dB = np.sqrt(igl.point_mesh_squared_distance(samples, PA, FA)[0])
+    dA = np.sqrt(igl.point_mesh_squared_distance(PA[np.unique(FA)], VB, FB)[0])
     order = np.argsort(dB)
     cumulative = np.cumsum(weight[order])
     k = min(int(np.searchsorted(cumulative, q * cumulative[-1])), len(order) - 1)
-    return float(dB[order][k]) / diag
+    return max(float(dA.max()), float(dB.max())) / diag, float(dB[order][k]) / diag
 
 
 def surface_distances(PA, FA, VB, FB):

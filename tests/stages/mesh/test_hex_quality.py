@@ -84,17 +84,35 @@ def test_surface_distances_are_one_sided_per_referenced_vertex():
     assert hq.hausdorff_rel(W, F, V, F) == pytest.approx(0.5 / np.sqrt(3.0))
 
 
-def test_distance_quantile_weighs_the_vertices_by_area():
-    """The pushed-face boxes again: of the small box, only the centre vertex of that face (a few % of the
-    area: its triangles' third) is off the big box, so 90 % of the area is on it and 99.9 % within 0.5."""
+def test_surface_samples_cover_each_triangle_with_its_area():
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 0.3]])
+    F = np.array([[0, 1, 2], [0, 1, 3]])
+    points, weights = hq.surface_samples(V, F, spacing=0.1)
+    assert weights.sum() == pytest.approx(1.0 + 0.15)
+    rng = np.random.default_rng(0)
+    uv = rng.random((500, 2))
+    uv[uv.sum(axis=1) > 1] = 1 - uv[uv.sum(axis=1) > 1]
+    for f in F:  # every point of a triangle is within a spacing of a sample
+        inside = V[f[0]] + uv[:, :1] * (V[f[1]] - V[f[0]]) + uv[:, 1:] * (V[f[2]] - V[f[0]])
+        assert np.linalg.norm(inside[:, None] - points[None], axis=2).min(axis=1).max() < 0.1
+
+
+def test_the_sampled_fit_sees_the_surface_between_the_vertices():
+    """A regular tetrahedron inscribed in the unit cube: its vertices are cube corners (distance 0 at
+    the vertices), its faces cut through the cube, the centroids 1/3 from its surface."""
     from stages.mesh.shapes import box
 
-    V, F = box((1.0, 1.0, 1.0), edge=0.5)
-    W = V.copy()
-    W[np.isclose(V[:, 0], 1.0), 0] = 1.5
-    assert hq.distance_quantile_rel(W, F, V, F, q=0.9) == pytest.approx(0.0, abs=1e-12)
-    assert hq.distance_quantile_rel(W, F, V, F, q=0.999) == pytest.approx(0.5 / np.sqrt(3.0))
-    assert hq.distance_quantile_rel(V, F, V, F) == pytest.approx(0.0, abs=1e-12)
+    C, FC = box((1.0, 1.0, 1.0), edge=0.25)
+    C = C - C.min(axis=0)
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    assert hq.surface_distances(C, FC, V, F)[1].max() == pytest.approx(0.0, abs=1e-12)
+    haus, far = hq.sampled_surface_fit(C, FC, V, F, spacing=0.01, q=1.0)
+    assert far * np.sqrt(3.0) == pytest.approx(1.0 / 3.0, abs=0.01)
+    corner = 1.0 / np.sqrt(3.0)  # the cube's other corners, (1, 1, 1) and the like, from the faces
+    assert haus * np.sqrt(3.0) == pytest.approx(corner, abs=1e-9)
+    _, p50 = hq.sampled_surface_fit(C, FC, V, F, spacing=0.01, q=0.5)
+    assert 0.0 < p50 < far
 
 
 def test_hex_edges_lists_each_shared_edge_once():
