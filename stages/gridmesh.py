@@ -118,11 +118,10 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     index = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
     centres = origin + h * (index + 0.5)
     sd, _, _, _ = igl.signed_distance(centres, X, F64, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)
-    cells = (sd <= -depth * h).reshape(tuple(n))
-    n_before = int(cells.sum())
+    start = (sd <= -depth * h).reshape(tuple(n))
     inside = _shares_inside(centres, sd, h, X, F64) if fill_cells else None
-    cells = well_composed(cells, inside=None if inside is None else inside.reshape(tuple(n)))
-    n_added = int((cells & ~(sd <= -depth * h).reshape(tuple(n))).sum())
+    cells = well_composed(start, inside=None if inside is None else inside.reshape(tuple(n)))
+    n_added, n_removed = int((cells & ~start).sum()), int((start & ~cells).sum())
     if not cells.any():
         raise StageFailedError(f"no grid cell of size {h:.4g} fits inside the surface; lower the size.")
     P, H = cell_hexes(cells, origin, h)
@@ -141,7 +140,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
     H = np.vstack([H, pad])
     sj = scaled_jacobian(P, H)
     metrics = GridMetrics(size=h, n_cells=int(cells.sum()),
-                          n_removed_for_manifold=n_before + n_added - int(cells.sum()), n_added_for_manifold=n_added,
+                          n_removed_for_manifold=n_removed, n_added_for_manifold=n_added,
                           n_padding=len(pad), n_hex=len(H), min_sj=float(sj.min()), mean_sj=float(sj.mean()),
                           n_inverted=int((sj <= 0).sum()))
     return GridResult(P=P, H=H, metrics=metrics)

@@ -460,7 +460,7 @@ def closer_to_targets(a, b, **targets) -> bool:
     The min-SJ-first rule of :func:`better` suits candidates of one mesh (padded or not), whose boundaries
     fit the input alike; between a polycube and a grid mesh, which cut the input's features off
     differently, it kept hexme_n10o's grid mesh (min / mean SJ / Hausdorff 0.260 / 0.903 / 3.25 %, its
-    cylinder rim rounded off) over the polycube mesh (0.234 / 0.909 / 1.25 %; bench of 2026-12-23)."""
+    cylinder rim rounded off) over the polycube mesh (0.234 / 0.909 / 1.25 %; the ddf4415 bench)."""
     if (a.inverted == 0) != (b.inverted == 0):
         return a.inverted == 0
     sa, sb = target_score(a, **targets), target_score(b, **targets)

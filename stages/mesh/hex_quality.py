@@ -175,7 +175,7 @@ def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99):
 
     The vertex-sampled measure (:func:`hausdorff_rel`, and until 2026-12-23 the quantile) misses what lies
     between B's vertices: a CAD input of a few large triangles whose edge between two corners the hex
-    surface cuts off (hexme_i10o_simp's grid mesh in the 2026-12-23 bench: 0.73 % at the vertices, 1.43 %
+    surface cuts off (hexme_i10o_simp's grid mesh in the ddf4415 bench: 0.73 % at the vertices, 1.43 %
     sampled at a quarter of a hex edge)."""
     import igl
 
