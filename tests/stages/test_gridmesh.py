@@ -82,7 +82,7 @@ def test_a_rod_across_the_cells_is_kept_by_filling():
         return surface_distances(r.P, quads_to_triangles(boundary_quads(r.H)[0]), V, F)[1].max()
 
     removed = gm.gridmesh(X, T, F, size=1.0, fill_cells=False)
-    assert removed.metrics.n_cells == 1 and distance(removed) > 6.0  # the rod but a cell is gone
+    assert removed.metrics.n_cells == 1 and distance(removed) > 6.0  # all of the rod but one cell is gone
     filled = gm.gridmesh(X, T, F, size=1.0)
     assert filled.metrics.n_added_for_manifold > 0 and filled.metrics.n_removed_for_manifold == 0
     assert filled.metrics.n_cells > 8 and distance(filled) < 0.5

@@ -104,7 +104,7 @@ def test_the_contest_keeps_the_mesh_nearer_the_targets():
     assert target_score(quality(-0.2, 0.95, 0.005), **targets) == 0.0
     assert target_score(quality(0.15, 0.45, None), **targets) == pytest.approx(0.25)  # no distance measured
     assert target_score(quality(0.15, 0.45, 0.02), min_sj=0.3, mean_sj=0.0, hausdorff=0.0) == pytest.approx(0.5)
-    # the bench of 2026-12-23 (polycube, grid): hexme_n10o's grid mesh rounds its cylinder rim off and
+    # the ddf4415 bench (polycube, grid): hexme_n10o's grid mesh rounds its cylinder rim off and
     # loses; the bunny's polycube mesh is at min SJ 0.120 and loses, as do the kitten's and i04o's
     cases = {"n10o": ((0.234, 0.909, 0.0125), (0.260, 0.903, 0.0325), False),
              "bunny": ((0.120, 0.869, 0.0224), (0.258, 0.897, 0.0317), True),
