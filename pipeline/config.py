@@ -28,14 +28,16 @@ def _extra_tables():
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
                                             "max_polycube_hausdorff": (0.0, None),
-                                            "compare_grid_below": (0.0, 1.0), "contest_mean_sj": (0.0, 1.0),
+                                            "compare_grid_below": (0.0, 1.0), "contest_min_sj": (0.0, 1.0),
+                                            "contest_mean_sj": (0.0, 1.0),
                                             "contest_hausdorff": (0.0, None)})}
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
                      max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
-                     contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01, grid_alongside: bool = True):
+                     contest_min_sj: float = 0.3, contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01,
+                     grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.
 
     Parameters
@@ -69,10 +71,15 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         compared with the grid mesh of the same tets (``fallback = 'grid'`` only): the grid mesher and
         postprocess run too, and the mesh that comes nearer the targets is kept
         (:func:`stages.postprocess.closer_to_targets`: no inverted hex first, then the product of the
-        shares reached of this min SJ, ``contest_mean_sj`` and ``contest_hausdorff``). The other mesh
+        shares reached of ``contest_min_sj``, ``contest_mean_sj`` and ``contest_hausdorff``). The other mesh
         stays in ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh
         is reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no
         comparison.
+    contest_min_sj : float
+        The min scaled Jacobian target of that comparison (0: left out of it); apart from
+        ``compare_grid_below``, so that comparing more meshes does not change how they are scored (tied
+        to it, ``compare_grid_below = 1`` scored hexme_s16o_torus's polycube mesh, 0.572 / 0.922 /
+        0.43 %, below its grid mesh, 0.620 / 0.878 / 0.52 %).
     contest_mean_sj : float
         The mean scaled Jacobian target of that comparison (0: left out of it).
     contest_hausdorff : float

@@ -541,8 +541,8 @@ def _quality(metrics) -> SimpleNamespace:
 
 def _contest_targets(options) -> dict:
     """The targets that the comparison of the polycube and the grid mesh scores against, from the
-    ``pipeline`` options: the min SJ below which it starts, ``contest_mean_sj``, ``contest_hausdorff``."""
-    return {"min_sj": options["compare_grid_below"], "mean_sj": options["contest_mean_sj"],
+    ``pipeline`` options ``contest_min_sj``, ``contest_mean_sj`` and ``contest_hausdorff``."""
+    return {"min_sj": options["contest_min_sj"], "mean_sj": options["contest_mean_sj"],
             "hausdorff": options["contest_hausdorff"]}
 
 
