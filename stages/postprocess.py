@@ -52,7 +52,7 @@ from .mesh.processes import can_fork_two
 from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, sampled_surface_fit,
                                scaled_jacobian, surface_distances, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
-from .mesh.simplices import face_normals
+from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
 VERSION = 33
@@ -308,9 +308,8 @@ def postprocess(
         best = _mean_polish(best, mean_polish_floor)
     q = best["quality"]
     if len(best["Q"]):
-        Pk, Qk = best["P"], best["Q"]
-        spacing = FIT_SAMPLE_SPACING * float(np.mean(np.linalg.norm(Pk[Qk] - Pk[np.roll(Qk, 1, axis=1)], axis=2)))
-        haus, p99 = sampled_surface_fit(Pk, quads_to_triangles(Qk), X, F, spacing)
+        spacing = FIT_SAMPLE_SPACING * mean_edge_length(best["P"], best["Q"])
+        haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, spacing)
         q = replace(q, hausdorff_rel=haus, distance_p99_rel=p99, hausdorff_vertices_rel=q.hausdorff_rel)
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -445,7 +444,7 @@ def target_score(q, *, min_sj: float, mean_sj: float, hausdorff: float) -> float
     score = 1.0
     for value, target, higher_is_better in ((q.min_scaled_jacobian, min_sj, True),
                                             (q.mean_scaled_jacobian, mean_sj, True),
-                                            (getattr(q, "hausdorff_rel", None), hausdorff, False)):
+                                            (q.hausdorff_rel, hausdorff, False)):
         if value is None or target <= 0:
             continue
         share = value / target if higher_is_better else target / max(value, 1e-300)
