@@ -71,7 +71,8 @@ ALL_STAGES = (
     Stage("postprocess", "stages.postprocess", "postprocess",
           {"P": "mapback.P", "H": "mapback.H", "X": "input.V", "F": "input.F"},
           {"smoothing_iterations": (0, 1000), "feature_angle_deg": (0.0, 180.0), "slide_pull": (0.0, None),
-           "release_features_below": (0.0, 1.0), "polish_target": (0.0, 1.0), "mean_polish_floor": (0.0, 1.0)}),
+           "release_features_below": (0.0, 1.0), "polish_target": (0.0, 1.0), "mean_polish_floor": (0.0, 1.0),
+           "fit_hausdorff": (0.0, 1.0), "fit_min_sj": (0.0, 1.0), "fit_sweeps": (0, 1000)}),
 )
 
 

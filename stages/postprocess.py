@@ -24,7 +24,9 @@
    shape; this aims at the worst hex (bench, repair on: min SJ of cinolib_3holes 0.19 -> 0.50,
    cube_minus_sphere 0.28 -> 0.54, the kitten 0.017 -> 0.079).
 5. Polishes of the kept mesh: the min-SJ search again, scored by the mean as much (``polish_target``),
-   then the interior points alone for the mean, no hex going below a floor (``mean_polish``).
+   then, when the hex surface is farther than ``fit_hausdorff`` from the input, its surface points move
+   along the input to shrink the quads in error (stages/mesh/boundary_fit.py), then the interior points
+   alone for the mean, no hex going below a floor (``mean_polish``).
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
@@ -47,15 +49,16 @@ from .fold_release import relax_slid_surface, release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
+from .mesh.boundary_fit import fit_boundary
 from .mesh.feature_capture import capture_features
 from .mesh.processes import can_fork_two
 from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, sampled_surface_fit,
-                               scaled_jacobian, surface_distances, vertex_min_jacobian)
+                               scaled_jacobian, surface_distances, surface_samples, vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 33
+VERSION = 34
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,9 @@ class PostprocessMetrics:
     untangled: bool             # the untangler's result was kept
     slid_points: int            # boundary points released to slide in their tangent planes (0: not needed)
     surface_relaxed: bool       # the kept mesh was finished from the slid surface relaxed (relax_sweeps)
+    #: the scaled Jacobian below which the boundary fit let no hex go (fit_hausdorff), the kept mesh's
+    #: minimum before it when the fit cost none; 0 when it did not run or was not kept
+    fit_floor: float
     input_min_scaled_jacobian: float
     n_feature_points: int       # hex boundary points on sharp feature curves
     n_corner_points: int        # hex boundary points fixed at feature corners
@@ -120,6 +126,9 @@ def postprocess(
     polish_target: float = 0.9,
     mean_polish: bool = True,
     mean_polish_floor: float = 0.5,
+    fit_hausdorff: float = 0.01,
+    fit_min_sj: float = 0.3,
+    fit_sweeps: int = 40,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
     relax_sweeps: int = 10,
@@ -216,6 +225,25 @@ def postprocess(
         minimum lower.
     mean_polish_floor : float
         The scaled Jacobian below which the mean polish lowers no hex (the mesh's minimum, where higher).
+    fit_hausdorff : float
+        Distance goal of the boundary fit, relative to the input's bbox diagonal (0 disables): when the
+        kept mesh's Hausdorff distance (the input sampled, :data:`FIT_SAMPLE_SPACING`) is above it, after
+        the polish and before the mean polish, the surface points of the quads farther than
+        :data:`FIT_ABOVE` x this from the input move along it towards the quads' error-weighted centres
+        (:mod:`stages.mesh.boundary_fit`): quads that are large for the curvature under them (the
+        kitten's ear, whose quads map back at twice the mean edge) shrink. The first pass may lower no
+        hex below the mesh's minimum; while the goal is not met, the next passes go on with a floor
+        :data:`FIT_FLOOR_STEP` lower each, down to ``fit_min_sj``; a pass that meets the goal is kept,
+        else the first pass (metric ``fit_floor``). Postprocess of the bench's raw meshes (min / mean SJ
+        / Hausdorff): py3dviewer_kitten 0.498 / 0.915 / 1.78 % -> 0.354 / 0.913 / 0.87 %, hexme_i15o_s8
+        0.497 / 0.921 / 1.52 % -> 0.392 / 0.920 / 0.88 %, hexme_i02o_m2's grid mesh 0.500 / 0.906 /
+        1.23 % -> 0.388 / 0.902 / 0.95 %; see the README for all. Moving the quads from 0.25 hex edges
+        away (about half the goal on these) instead: i02o's mean fell to 0.897; from 0.8 x the goal, the
+        kitten's quads around the worst ones stayed and it ended at 1.29 %.
+    fit_min_sj : float
+        The lowest floor of the boundary fit: the minimum scaled Jacobian it may spend to meet its goal.
+    fit_sweeps : int
+        Sweeps of each fit pass at most (a pass stops after 5 sweeps that lower no error).
     slide_rings : int
         When hexes stay inverted with the boundary fixed (a fold of the polycube map at the surface), the
         boundary points within this many hex rings of them slide along the input surface while the
@@ -304,12 +332,14 @@ def postprocess(
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
+    fit_floor = 0.0
+    if project and fit_hausdorff > 0 and fit_sweeps > 0 and len(best["Q"]):
+        best, fit_floor = _fit(best, X, F, projector, fit_hausdorff, fit_min_sj, fit_sweeps)
     if optimize and mean_polish and len(best["H"]):
         best = _mean_polish(best, mean_polish_floor)
     q = best["quality"]
     if len(best["Q"]):
-        spacing = FIT_SAMPLE_SPACING * mean_edge_length(best["P"], best["Q"])
-        haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, spacing)
+        haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, _fit_spacing(best))
         q = replace(q, hausdorff_rel=haus, distance_p99_rel=p99, hausdorff_vertices_rel=q.hausdorff_rel)
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -327,6 +357,7 @@ def postprocess(
         untangled=bool(best["untangled"]),
         slid_points=int(n_slid),
         surface_relaxed=bool(best["relaxed"]),
+        fit_floor=float(fit_floor),
         input_min_scaled_jacobian=sj_in,
         n_feature_points=int(np.sum(best["kind"] == 1)),
         n_corner_points=int(np.sum(best["kind"] == 2)),
@@ -396,6 +427,14 @@ def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):
 #: spacing of the input-surface samples for the kept mesh's fit (hausdorff_rel, distance_p99_rel), over
 #: the hex boundary's mean edge length
 FIT_SAMPLE_SPACING = 0.25
+
+
+#: the boundary fit moves the quads farther than this x its goal from the input (the quads a little
+#: nearer than the goal come along, so that they do not take the error over)
+FIT_ABOVE = 0.5
+
+#: the boundary fit's floor goes down by this much each time the distance is above its goal
+FIT_FLOOR_STEP = 0.05
 
 
 #: min scaled Jacobians closer than this count as a tie between the padded and the unpadded mesh, which
@@ -551,6 +590,51 @@ def _polish(candidate, X, F, target, sweeps, release_below, project, projector):
                             c["sj"], c["quality"].hausdorff_rel, sweeps, target, release_below, project,
                             mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
     return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+
+
+def _fit_spacing(candidate):
+    """Spacing of the input-surface samples that measure how ``candidate`` fits (:data:`FIT_SAMPLE_SPACING`)."""
+    return FIT_SAMPLE_SPACING * mean_edge_length(candidate["P"], candidate["Q"])
+
+
+def _fit(candidate, X, F, projector, goal, lowest, sweeps):
+    """(candidate, floor): ``candidate`` with its boundary fitted to the input
+    (:func:`stages.mesh.boundary_fit.fit_boundary`) when its Hausdorff distance is above ``goal``.
+
+    The fit runs first with the candidate's minimum scaled Jacobian as the floor, so the minimum stays,
+    then, while the distance is above ``goal``, again from there with the floor :data:`FIT_FLOOR_STEP`
+    lower each time, down to ``lowest``. The first result within ``goal`` is kept; when none is, the
+    first one (if it fits closer than the candidate): the minimum is spent only to meet the goal.
+    floor 0: the candidate as it was.
+    """
+    c = candidate
+    spacing = _fit_spacing(c)
+    T = quads_to_triangles(c["Q"])
+    start = sampled_surface_fit(c["P"], T, X, F, spacing)[0]
+    if start <= goal:
+        return c, 0.0
+    samples, _ = surface_samples(X, F, spacing)
+    movable = c["on_surface"] & (c["kind"] == 0)
+    P, sj = c["P"], c["sj"]
+    lowest_sj = float(sj.min())
+    floors = [lowest_sj] + [f for f in np.arange(np.ceil(lowest_sj / FIT_FLOOR_STEP) - 1, -1, -1) * FIT_FLOOR_STEP
+                            if lowest - 1e-9 <= f < lowest_sj]
+    used = np.unique(F)
+    above = FIT_ABOVE * goal * float(np.linalg.norm(X[used].max(axis=0) - X[used].min(axis=0)))
+    first = None
+    for floor in floors:
+        P, sj, _ = fit_boundary(P, c["H"], c["Q"], sj, movable, projector, samples, floor=floor, above=above,
+                                sweeps=sweeps)
+        haus = sampled_surface_fit(P, T, X, F, spacing)[0]
+        if first is None:
+            first = (P, sj, haus, floor)
+        if haus <= goal:
+            first = (P, sj, haus, floor)
+            break
+    P, sj, haus, floor = first
+    if haus >= start:
+        return c, 0.0
+    return dict(c, P=P, sj=sj, quality=_quality(sj, hausdorff_rel(P, T, X, F))), floor
 
 
 def _mean_polish(candidate, floor):
