@@ -236,7 +236,7 @@ def postprocess(
         :data:`FIT_FLOOR_STEP` lower each, down to ``fit_min_sj``; a pass that meets the goal is kept,
         else the first pass (metric ``fit_floor``). Postprocess of the bench's raw meshes (min / mean SJ
         / Hausdorff): py3dviewer_kitten 0.498 / 0.915 / 1.78 % -> 0.354 / 0.913 / 0.87 %, hexme_i15o_s8
-        0.497 / 0.921 / 1.52 % -> 0.392 / 0.920 / 0.88 %, hexme_i02o_m2's grid mesh 0.500 / 0.906 /
+        0.497 / 0.921 / 1.52 % -> 0.398 / 0.919 / 0.90 %, hexme_i02o_m2's grid mesh 0.500 / 0.906 /
         1.23 % -> 0.388 / 0.902 / 0.95 %; see the README for all. Moving the quads from 0.25 hex edges
         away (about half the goal on these) instead: i02o's mean fell to 0.897; from 0.8 x the goal, the
         kitten's quads around the worst ones stayed and it ended at 1.29 %.
@@ -621,17 +621,16 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
                             if lowest - 1e-9 <= f < lowest_sj]
     used = np.unique(F)
     above = FIT_ABOVE * goal * float(np.linalg.norm(X[used].max(axis=0) - X[used].min(axis=0)))
-    first = None
+    kept = None
     for floor in floors:
         P, sj, _ = fit_boundary(P, c["H"], c["Q"], sj, movable, projector, samples, floor=floor, above=above,
                                 sweeps=sweeps)
         haus = sampled_surface_fit(P, T, X, F, spacing)[0]
-        if first is None:
-            first = (P, sj, haus, floor)
+        if kept is None or haus <= goal:
+            kept = (P, sj, haus, floor)
         if haus <= goal:
-            first = (P, sj, haus, floor)
             break
-    P, sj, haus, floor = first
+    P, sj, haus, floor = kept
     if haus >= start:
         return c, 0.0
     return dict(c, P=P, sj=sj, quality=_quality(sj, hausdorff_rel(P, T, X, F))), floor

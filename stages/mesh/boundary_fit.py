@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from . import hexmesh
 from .hex_quality import quads_to_triangles, scaled_jacobian
 
-#: a quad is in error when its farthest input sample is more than this x the mean boundary edge away
+#: by default, a quad is in error when its farthest input sample is more than this x the mean boundary edge away
 ERROR_EDGES = 0.25
 
 #: errors below this x the mean boundary edge weigh as this much (a quad the input touches still pulls)

@@ -1,4 +1,4 @@
-"""Tests of stages/mesh/boundary_fit.py and of its use in postprocess (fit_hausdorff): error-driven tangential moves of the hex boundary."""
+"""Tests of stages/mesh/boundary_fit.py and of the boundary fit in postprocess (fit_hausdorff)."""
 import numpy as np
 import pytest
 
