@@ -58,7 +58,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 34
+VERSION = 35
 
 
 @dataclass(frozen=True)

@@ -30,11 +30,20 @@ MAX_REVERTS = 20
 def quad_errors(P, Q, samples):
     """(nQ,) distance of the farthest of ``samples`` (points on the input) whose nearest point on the
     triangulated quads (P, Q) lies on that quad (0 for a quad nearest to none)."""
+    return _errors(*_nearest_quads(P, Q, samples), len(Q))
+
+
+def _nearest_quads(P, Q, samples):
+    """(distance, quad) of each of ``samples`` to the triangulated quads (P, Q)."""
     import igl
 
     d2, tri, _ = igl.point_mesh_squared_distance(samples, P, quads_to_triangles(Q))
-    error = np.zeros(len(Q))
-    np.maximum.at(error, tri % len(Q), np.sqrt(d2))
+    return np.sqrt(d2), tri % len(Q)
+
+
+def _errors(distance, quad, nQ):
+    error = np.zeros(nQ)
+    np.maximum.at(error, quad, distance)
     return error
 
 
@@ -66,13 +75,14 @@ def fit_boundary(P, H, Q, sj, movable, projector, samples, *, floor: float, abov
 
     Returns
     -------
-    P : (nP, 3) float64; sj : (nH,) float64; errors : (nQ,) the quad errors of P.
+    P : (nP, 3) float64; sj : (nH,) float64; errors : (nQ,) the quad errors of P (:func:`quad_errors`).
     """
     nP, nQ = len(P), len(Q)
     incidence = sp.csr_matrix((np.ones(4 * nQ), (Q.ravel(), np.repeat(np.arange(nQ), 4))), shape=(nP, nQ))
     edge = float(np.mean(np.linalg.norm(P[Q] - P[np.roll(Q, 1, axis=1)], axis=2)))
     P = np.array(P, dtype=np.float64)
-    error = quad_errors(P, Q, samples)
+    distance, nearest = _nearest_quads(P, Q, samples)
+    error = _errors(distance, nearest, nQ)
     best, stalled = error.max(initial=0.0), 0
     above = ERROR_EDGES * edge if above is None else float(above)
     for _ in range(sweeps):
@@ -88,15 +98,23 @@ def fit_boundary(P, H, Q, sj, movable, projector, samples, *, floor: float, abov
         move -= np.einsum("ij,ij->i", move, normal)[:, None] * normal
         proposal = P.copy()
         proposal[ids] = projector.onto_faces(P[ids] + move)
+        before = P
         P, sj = _accept_above(P, H, proposal, hot, sj, floor)
-        error = quad_errors(P, Q, samples)
+        # only the samples nearest to a quad within a ring of the moved points are measured again: the
+        # others' quads stayed, so their distance can only have shrunk (a moved quad came nearer)
+        moved_quads = incidence.T @ np.any(P != before, axis=1) > 0
+        ring = incidence.T @ (incidence @ moved_quads > 0) > 0
+        again = ring[nearest]
+        if again.any():
+            distance[again], nearest[again] = _nearest_quads(P, Q, samples[again])
+        error = _errors(distance, nearest, nQ)
         if error.max(initial=0.0) < best * (1.0 - 1e-3):
             best, stalled = error.max(initial=0.0), 0
         else:
             stalled += 1
             if stalled >= patience:
                 break
-    return P, sj, error
+    return P, sj, quad_errors(P, Q, samples)
 
 
 def _accept_above(P, H, proposal, moving, sj, floor):

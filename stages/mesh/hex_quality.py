@@ -152,7 +152,10 @@ def surface_samples(V, F, spacing: float):
 
     Each triangle gets the barycentric lattice of k + 1 points per edge, its corners included, with k
     = ceil(longest edge / spacing) (at most :data:`MAX_SAMPLE_DIVISIONS`); each of its points weighs
-    its area over their count. Returns (points (n, 3), weights (n,))."""
+    its area over their count. A point that several triangles give (a shared corner) is kept once with
+    their weights summed: on a finely triangulated input the corners are most of the lattice (the
+    kitten at a quarter of a hex edge: 197 k lattice points, 112 k distinct). Returns (points (n, 3),
+    weights (n,))."""
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     tri = V[F]
     longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
@@ -166,7 +169,8 @@ def surface_samples(V, F, spacing: float):
         sel = k == divisions
         points.append(np.einsum("sj,fjd->fsd", bary, tri[sel]).reshape(-1, 3))
         weights.append(np.repeat(area[sel] / len(bary), len(bary)))
-    return np.vstack(points), np.concatenate(weights)
+    points, inverse = np.unique(np.vstack(points), axis=0, return_inverse=True)
+    return points, np.bincount(inverse.ravel(), weights=np.concatenate(weights), minlength=len(points))
 
 
 def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99):
