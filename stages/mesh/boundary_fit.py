@@ -16,6 +16,7 @@ import scipy.sparse as sp
 
 from . import hexmesh
 from .hex_quality import quads_to_triangles, scaled_jacobian
+from .simplices import mean_edge_length
 
 #: by default, a quad is in error when its farthest input sample is more than this x the mean boundary edge away
 ERROR_EDGES = 0.25
@@ -79,7 +80,7 @@ def fit_boundary(P, H, Q, sj, movable, projector, samples, *, floor: float, abov
     """
     nP, nQ = len(P), len(Q)
     incidence = sp.csr_matrix((np.ones(4 * nQ), (Q.ravel(), np.repeat(np.arange(nQ), 4))), shape=(nP, nQ))
-    edge = float(np.mean(np.linalg.norm(P[Q] - P[np.roll(Q, 1, axis=1)], axis=2)))
+    edge = mean_edge_length(P, Q)
     P = np.array(P, dtype=np.float64)
     distance, nearest = _nearest_quads(P, Q, samples)
     error = _errors(distance, nearest, nQ)

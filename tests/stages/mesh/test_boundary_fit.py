@@ -6,6 +6,7 @@ from stages.mesh import hexmesh, shapes
 from stages.mesh.boundary_fit import fit_boundary, quad_errors
 from stages.mesh.hex_quality import HEX_CORNERS, scaled_jacobian, surface_samples
 from stages.mesh.projection import SurfaceProjector
+from stages.mesh.simplices import mean_edge_length
 from stages.postprocess import postprocess
 
 
@@ -30,8 +31,7 @@ def ball():
     Q, _ = hexmesh.boundary_quads(H)
     boundary = np.unique(Q)
     P[boundary] = projector.onto_faces(P[boundary])
-    edge = np.mean(np.linalg.norm(P[Q] - P[np.roll(Q, 1, axis=1)], axis=2))
-    return P, H, Q, projector, surface_samples(V, F, 0.25 * edge)[0]
+    return P, H, Q, projector, surface_samples(V, F, 0.25 * mean_edge_length(P, Q))[0]
 
 
 def test_quad_errors_are_the_farthest_samples_nearest_each_quad():
