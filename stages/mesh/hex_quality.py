@@ -153,7 +153,7 @@ def surface_samples(V, F, spacing: float):
     Each triangle gets the barycentric lattice of k + 1 points per edge, its corners included, with k
     = ceil(longest edge / spacing) (at most :data:`MAX_SAMPLE_DIVISIONS`); each of its points weighs
     its area over their count. A point that several triangles give (a shared corner) is kept once with
-    their weights summed: on a finely triangulated input the corners are most of the lattice (the
+    their weights summed: on a finely triangulated input many lattice points are shared corners (the
     kitten at a quarter of a hex edge: 197 k lattice points, 112 k distinct). Returns (points (n, 3),
     weights (n,))."""
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)

@@ -89,6 +89,7 @@ def test_surface_samples_cover_each_triangle_with_its_area():
     F = np.array([[0, 1, 2], [0, 1, 3]])
     points, weights = hq.surface_samples(V, F, spacing=0.1)
     assert weights.sum() == pytest.approx(1.0 + 0.15)
+    assert len(np.unique(points, axis=0)) == len(points)  # the shared corners (0 and 1) once each
     rng = np.random.default_rng(0)
     uv = rng.random((500, 2))
     uv[uv.sum(axis=1) > 1] = 1 - uv[uv.sum(axis=1) > 1]
