@@ -241,7 +241,8 @@ def postprocess(
         away (about half the goal on these) instead: i02o's mean fell to 0.897; from 0.8 x the goal, the
         kitten's quads around the worst ones stayed and it ended at 1.29 %.
     fit_min_sj : float
-        The lowest floor of the boundary fit: the minimum scaled Jacobian it may spend to meet its goal.
+        The lowest floor of the boundary fit: the minimum scaled Jacobian it may spend to meet its goal
+        (at 0 it still inverts no hex).
     fit_sweeps : int
         Sweeps of each fit pass at most (a pass stops after 5 sweeps that lower no error).
     slide_rings : int

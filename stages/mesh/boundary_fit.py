@@ -61,7 +61,8 @@ def fit_boundary(P, H, Q, sj, movable, projector, samples, *, floor: float, abov
     projector : :class:`stages.mesh.projection.SurfaceProjector` of the input.
     samples : (n, 3) points covering the input (:func:`stages.mesh.hex_quality.surface_samples`).
     floor : float
-        No hex goes below the lower of its scaled Jacobian and this.
+        No hex goes below the lower of its scaled Jacobian and this, and none inverts (a floor <= 0
+        allows any move that inverts nothing).
     above : float, optional
         The points of the quads with an error above this distance move (default :data:`ERROR_EDGES` x
         the mean boundary edge).
@@ -120,13 +121,14 @@ def fit_boundary(P, H, Q, sj, movable, projector, samples, *, floor: float, abov
 
 def _accept_above(P, H, proposal, moving, sj, floor):
     """(P, sj) with the ``moving`` points at ``proposal``, but for the points of every hex that would go
-    below the lower of its scaled Jacobian ``sj`` and ``floor`` (reverted, :data:`MAX_REVERTS` times)."""
+    below the lower of its scaled Jacobian ``sj`` and ``floor``, or invert whatever the floor
+    (reverted, :data:`MAX_REVERTS` times)."""
     moving = moving.copy()
     bound = np.minimum(sj, floor) - 1e-12
     for _ in range(MAX_REVERTS):
         trial = np.where(moving[:, None], proposal, P)
         sj_trial = scaled_jacobian(trial, H)
-        low = sj_trial < bound
+        low = (sj_trial < bound) | ((sj_trial <= 0) & (sj > 0))
         if not low.any():
             return trial, sj_trial
         back = np.zeros(len(P), dtype=bool)

@@ -59,6 +59,16 @@ def test_the_fit_shrinks_the_quads_in_error_on_the_surface_above_the_floor(ball)
     assert np.allclose(projector.onto_faces(P2[moved]), P2[moved], atol=1e-12)  # still on the input
 
 
+def test_no_floor_still_inverts_no_hex(ball):
+    P, H, Q, projector, samples = ball
+    sj = scaled_jacobian(P, H)
+    movable = np.zeros(len(P), dtype=bool)
+    movable[np.unique(Q)] = True
+    P2, sj2, _ = fit_boundary(P, H, Q, sj, movable, projector, samples, floor=-1.0, above=0.0, step=2.0,
+                              sweeps=5)  # without the guard: 25 hexes inverted
+    assert np.any(P2 != P) and np.all(sj2 > 0)
+
+
 def test_nothing_moves_where_no_quad_is_in_error(ball):
     P, H, Q, projector, samples = ball
     sj = scaled_jacobian(P, H)
