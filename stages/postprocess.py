@@ -53,7 +53,8 @@ from .mesh.boundary_fit import fit_boundary
 from .mesh.feature_capture import capture_features
 from .mesh.processes import can_fork_two
 from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausdorff, sampled_surface_fit,
-                               scaled_jacobian, surface_distances, surface_samples, vertex_min_jacobian)
+                               scaled_jacobian, surface_diagonal, surface_distances, surface_samples,
+                               vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
@@ -611,22 +612,21 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
     c = candidate
     spacing = _fit_spacing(c)
     T = quads_to_triangles(c["Q"])
-    start = sampled_surface_fit(c["P"], T, X, F, spacing)[0]
+    samples = surface_samples(X, F, spacing)
+    start = sampled_surface_fit(c["P"], T, X, F, spacing, samples=samples)[0]
     if start <= goal:
         return c, 0.0
-    samples, _ = surface_samples(X, F, spacing)
     movable = c["on_surface"] & (c["kind"] == 0)
     P, sj = c["P"], c["sj"]
     lowest_sj = float(sj.min())
     floors = [lowest_sj] + [f for f in np.arange(np.ceil(lowest_sj / FIT_FLOOR_STEP) - 1, -1, -1) * FIT_FLOOR_STEP
                             if lowest - 1e-9 <= f < lowest_sj]
-    used = np.unique(F)
-    above = FIT_ABOVE * goal * float(np.linalg.norm(X[used].max(axis=0) - X[used].min(axis=0)))
+    above = FIT_ABOVE * goal * surface_diagonal(X, F)
     kept = None
     for floor in floors:
-        P, sj, _ = fit_boundary(P, c["H"], c["Q"], sj, movable, projector, samples, floor=floor, above=above,
-                                sweeps=sweeps)
-        haus = sampled_surface_fit(P, T, X, F, spacing)[0]
+        P, sj, _ = fit_boundary(P, c["H"], c["Q"], sj, movable, projector, samples[0], floor=floor,
+                                above=above, sweeps=sweeps)
+        haus = sampled_surface_fit(P, T, X, F, spacing, samples=samples)[0]
         if kept is None or haus <= goal:
             kept = (P, sj, haus, floor)
         if haus <= goal:

@@ -173,9 +173,17 @@ def surface_samples(V, F, spacing: float):
     return points, np.bincount(inverse.ravel(), weights=np.concatenate(weights), minlength=len(points))
 
 
-def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99):
+def surface_diagonal(V, F):
+    """Bounding-box diagonal of the vertices of V that the triangles F use."""
+    used = np.asarray(V)[np.unique(F)]
+    return float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+
+
+def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99, samples=None):
     """(Hausdorff distance, area-weighted ``q`` quantile of the distance from B to A), both / the bbox
-    diagonal of B, with B sampled ``spacing`` apart (:func:`surface_samples`) and A at its vertices.
+    diagonal of B, with B sampled ``spacing`` apart (:func:`surface_samples`, or ``samples``, its
+    (points, weights) for B and ``spacing``, when the caller measures several surfaces against one B) and
+    A at its vertices.
 
     The vertex-sampled measure (:func:`hausdorff_rel`, and until 2026-12-23 the quantile) misses what lies
     between B's vertices: a CAD input of a few large triangles whose edge between two corners the hex
@@ -185,10 +193,9 @@ def sampled_surface_fit(PA, FA, VB, FB, spacing: float, q: float = 0.99):
 
     PA, VB = np.asarray(PA, dtype=np.float64), np.asarray(VB, dtype=np.float64)
     FA, FB = np.asarray(FA, dtype=np.int64), np.asarray(FB, dtype=np.int64)
-    ub = np.unique(FB)
-    diag = float(np.linalg.norm(VB[ub].max(axis=0) - VB[ub].min(axis=0)))
-    samples, weight = surface_samples(VB, FB, spacing)
-    dB = np.sqrt(igl.point_mesh_squared_distance(samples, PA, FA)[0])
+    diag = surface_diagonal(VB, FB)
+    points, weight = surface_samples(VB, FB, spacing) if samples is None else samples
+    dB = np.sqrt(igl.point_mesh_squared_distance(points, PA, FA)[0])
     dA = np.sqrt(igl.point_mesh_squared_distance(PA[np.unique(FA)], VB, FB)[0])
     order = np.argsort(dB)
     cumulative = np.cumsum(weight[order])
@@ -211,5 +218,4 @@ def surface_distances(PA, FA, VB, FB):
     ua, ub = np.unique(FA), np.unique(FB)
     dA = np.sqrt(igl.point_mesh_squared_distance(PA[ua], VB, FB)[0])
     dB = np.sqrt(igl.point_mesh_squared_distance(VB[ub], PA, FA)[0])
-    diag = float(np.linalg.norm(VB[ub].max(axis=0) - VB[ub].min(axis=0)))
-    return dA, dB, diag
+    return dA, dB, surface_diagonal(VB, FB)
