@@ -33,7 +33,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 12
+VERSION = 13
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 

@@ -8,8 +8,8 @@ edited faces; the fast polycube is *not* the reference geometry (§4.2 says it s
 coordinates solve every LP on it: the feasibility decision would be void). Stops when every axis is
 feasible, after ``max_rounds`` rounds, when a (charts, boundaries, corners, invalidity) signature repeats
 (validity-first's guard against cycling), or when a round's steps do not lower the LP slack by
-``min_progress``. Once every axis is feasible, invalid labels get one more cleanup that does not spare
-the step bands (:func:`_tidy`), then strictly invalid corners are split by one-ring relabels
+``min_progress``. At the end, invalid labels get one more cleanup that does not spare the step bands
+(:func:`_tidy`); once every axis is feasible, strictly invalid corners are then split by one-ring relabels
 that keep every axis feasible and do not collapse walls of the fast polycube (:mod:`._corners`). Last, +d
 and -d charts that a plane class forces coplanar are cut apart (:func:`._opposite.separate_coplanar`),
 when that makes no axis infeasible; only then, so that the rounds run as without them (cutting inside
@@ -180,13 +180,12 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
 
 
 def _finish(Y, F, TT, invalidity, opt: Options, out: Outcome, axes):
-    """The end of the loop, with ``axes`` still infeasible: when none is, the last cleanup
-    (:func:`_tidy`) and the corner splits; then the coplanar cuts (:func:`_cut_coplanar`). Sets
+    """The end of the loop, with ``axes`` still infeasible: the last cleanup (:func:`_tidy`), then, when
+    no axis is infeasible, the corner splits; then the coplanar cuts (:func:`_cut_coplanar`). Sets
     ``out.infeasible_after``."""
-    if not axes:
-        _tidy(Y, F, TT, invalidity, opt, out)
-        if opt.split_corners:
-            _split_corners(Y, F, TT, opt, out)
+    axes = _tidy(Y, F, TT, invalidity, opt, out, axes)
+    if not axes and opt.split_corners:
+        _split_corners(Y, F, TT, opt, out)
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
     out.infeasible_after = list(axes) if cut_axes is None else cut_axes
 
@@ -309,26 +308,36 @@ def _untie(F, L, invalidity, out: Outcome, max_passes: int = 3):
     return L
 
 
-def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome):
-    """Once every axis is feasible: the cleanup without its teeth and without sparing the steps, after
-    opposite-label bands or without them, whichever leaves the labels least invalid, when that is less
-    invalid than before and keeps every axis feasible. The rounds spare the step bands from the cleanup,
-    and the last round's steps can leave one- or two-face charts at a band's end or touch an opposite
-    chart (hexme_i02o_m2: 3 such charts and one +Y|-Y boundary after its 3 steps)."""
+def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome, axes=()):
+    """The cleanup without its teeth and without sparing the steps, after opposite-label bands or without
+    them, whichever leaves the labels least invalid, when that is less invalid than before and leaves no
+    more axes infeasible than ``axes`` (those of ``out.L``); returns the infeasible axes of the labels kept.
+
+    The rounds spare the step bands from the cleanup, and the last round's steps can leave one- or
+    two-face charts at a band's end or touch an opposite chart (hexme_i02o_m2: 3 such charts and one
+    +Y|-Y boundary after its 3 steps). An unfinished repair is tidied too: a chart with two boundaries
+    (a step band that ends inside its chart, meeting two charts at two corners on the same three
+    planes) can never be a polycube face, whereas the LPs are only necessary conditions (hexme_i02o_m2
+    stopped by the guard with one such chart and X infeasible; tidied, Y is infeasible instead and the
+    polycube deforms without a fold, where the untidied labels fold 53 faces and tets around it)."""
+    axes = list(axes)
     if not opt.cleanup or invalidity(out.L) == 0:
-        return
+        return axes
     Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
-    best = (invalidity(out.L), out.L, 0)
+    best = (invalidity(out.L), out.L, 0, axes)
     for start, bands in ((out.L, 0), (Lo, n_bands)):
         Lc, _ = cleanup(Y, F, start, teeth=False, TT=TT)
         score = invalidity(Lc)
-        if score < best[0] and not infeasible_axes(Y, F, Lc, opt, out):
-            best = (score, Lc, bands)
-    _, Lt, bands = best
+        if score < best[0]:
+            new = infeasible_axes(Y, F, Lc, opt, out)
+            if len(new) <= len(axes):
+                best = (score, Lc, bands, new)
+    _, Lt, bands, kept_axes = best
     if Lt is not out.L:
         out.cleanup_changed += int((Lt != out.L).sum())
         out.opposite_bands += bands
         out.L = Lt
+    return kept_axes
 
 
 def _split_corners(Y, F, TT, opt: Options, out: Outcome):

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from stages.mesh import checks, labels, shapes
 from stages.mesh.errors import NonManifoldError, RepairInfeasibleError
+from stages.mesh.labeling_graph import labeling_graph
 from stages.mesh.simplices import face_normals
 from stages.mesh.validity import check_labeling
 from stages.repair import repair
@@ -411,3 +412,27 @@ def test_tidy_mends_the_one_face_charts_the_last_steps_leave(ring):
     _loop._tidy(Y, surf.F, surf.TT, lambda Lx: invalidity_count(Y, surf.F, Lx, surf.TT)[0], _loop.Options(), out)
     assert check_labeling(Y, surf.F, out.L).valid and all_feasible(Y, surf.F, out.L, L)
     assert out.cleanup_changed >= 1 and (out.L != r.L).sum() <= 3
+
+
+def test_an_unfinished_repair_is_tidied_without_more_infeasible_axes(ring):
+    """A repair that stops with an axis infeasible still gets the final tidy: a chart with too few
+    boundaries is never a polycube face (hexme_i02o_m2 stopped by the guard with a two-boundary step
+    band, and its polycube folded around it), so it goes when no more axes become infeasible."""
+    from stages.mesh.label_cleanup import invalidity_count
+
+    X, F, L, _ = ring
+    surf, _ = _surface.compact(X, F)
+    Y = X[surf.vert]
+    L = closest(Y, surf.F)
+    opt = _loop.Options()
+    axes = _loop.infeasible_axes(Y, surf.F, L, opt, _loop.Outcome(L=L))
+    assert axes == [2]  # the ring's ramp: unrepaired, Z is infeasible
+    g = labeling_graph(Y, surf.F, L)
+    inner = ~np.isin(surf.F, g.boundary_vertices).any(axis=1) & (L == 0)
+    broken = L.copy()
+    broken[np.flatnonzero(inner)[0]] = 2  # a one-face +Y island in a +X wall: one boundary, V1 broken
+    assert not check_labeling(Y, surf.F, broken).valid
+    out = _loop.Outcome(L=broken.copy(), L_input=broken.copy())
+    left = _loop._tidy(Y, surf.F, surf.TT, lambda Lx: invalidity_count(Y, surf.F, Lx, surf.TT)[0], opt, out, axes)
+    assert check_labeling(Y, surf.F, out.L).valid and np.array_equal(out.L, L)
+    assert left == [2] and out.cleanup_changed == 1
