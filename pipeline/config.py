@@ -28,7 +28,8 @@ def _extra_tables():
             "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "tet_refinements": (0, 3),
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
                                             "max_polycube_hausdorff": (0.0, None),
-                                            "compare_grid_below": (0.0, 1.0), "contest_min_sj": (0.0, 1.0),
+                                            "compare_grid_below": (0.0, 1.0), "compare_grid_mean_below": (0.0, 1.0),
+                                            "contest_min_sj": (0.0, 1.0),
                                             "contest_mean_sj": (0.0, 1.0),
                                             "contest_hausdorff": (0.0, None)})}
 
@@ -36,6 +37,7 @@ def _extra_tables():
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
                      max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
+                     compare_grid_mean_below: float = 0.9,
                      contest_min_sj: float = 0.3, contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01,
                      grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.
@@ -74,7 +76,11 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         shares reached of ``contest_min_sj``, ``contest_mean_sj`` and ``contest_hausdorff``). The other mesh
         stays in ``08_postprocess_runner_up`` and the summary's ``contest.*`` entries; a kept grid mesh
         is reported as a fallback from postprocess (``fallback.type = 'GridMeshBetter'``). 0: no
-        comparison.
+        comparison for the minimum.
+    compare_grid_mean_below : float
+        The same comparison for a polycube mesh whose mean scaled Jacobian is below this (0: none for the
+        mean): once the repair tidied hexme_i02o_m2's labels, its polycube mesh (0.353 / 0.899 / 0.98 %)
+        was below the grid mesh of its tets (0.388 / 0.902 / 0.95 %).
     contest_min_sj : float
         The min scaled Jacobian target of that comparison (0: left out of it); apart from
         ``compare_grid_below``, so that comparing more meshes does not change how they are scored (tied

@@ -103,8 +103,8 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     polycube route is retried from a finer tet mesh (``config["pipeline"]["tet_refinements"]`` times at
     most, :func:`registry.refine_tets`); the run folder remembers the finer parameters
     (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
-    A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]`` is
-    compared with the grid mesh of the same tets, and the better one is kept (the other one in the
+    A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]``, or
+    whose mean is below ``config["pipeline"]["compare_grid_mean_below"]``, is compared with the grid mesh of the same tets, and the better one is kept (the other one in the
     stage's runner-up folder, :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
     inverted hexes, the grid route runs alongside its postprocess in a child process
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
@@ -243,18 +243,14 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     def wants_contest(stage_name, row) -> bool:
         """Whether the polycube mesh of ``row`` (a :data:`registry.FALLBACK_AFTER` stage that meets the
         bounds) is poor enough to be compared with the grid mesh."""
-        bound = config["pipeline"]["compare_grid_below"]
-        return (may_fall_back and fallback is None and contest is None and bound > 0
-                and stage_name in registry.FALLBACK_AFTER
-                and row.metrics.get("hex.min_scaled_jacobian", 1.0) < bound)
+        return (may_fall_back and fallback is None and contest is None and stage_name in registry.FALLBACK_AFTER
+                and bool(_contest_reasons(row.metrics, config["pipeline"])))
 
     def start_contest(row):
         """Hold the polycube mesh's ``row`` aside and return the grid route's chain."""
         nonlocal contest
         contest = row
-        bound = config["pipeline"]["compare_grid_below"]
-        contest_info["contest.reason"] = (f"hex.min_scaled_jacobian {row.metrics['hex.min_scaled_jacobian']:.3g} "
-                                          f"is below pipeline.compare_grid_below = {bound:g}")
+        contest_info["contest.reason"] = " and ".join(_contest_reasons(row.metrics, config["pipeline"]))
         getattr(hooks, "contest", lambda *_: None)(contest_info)  # optional hook
         runnable.add(registry.FALLBACK.name)
         chain = list(registry.with_fallback(tuple(chosen)))
@@ -515,6 +511,21 @@ def _broken_bounds(metrics, options) -> list[str]:
         if value < bound if kind == "min" else value > bound:
             broken.append(f"{metric} {value:.3g} is {'below' if kind == 'min' else 'above'} pipeline.{option} = {bound:g}")
     return broken
+
+
+#: the polycube mesh's figures that, below a ``pipeline`` option, make it meet the grid mesh
+CONTEST_BELOW = {"hex.min_scaled_jacobian": "compare_grid_below", "hex.mean_scaled_jacobian": "compare_grid_mean_below"}
+
+
+def _contest_reasons(metrics, options) -> list[str]:
+    """Why a polycube mesh with these ``metrics`` is compared with the grid mesh under the ``pipeline``
+    ``options`` (:data:`CONTEST_BELOW`), one phrase each; empty when it is not (or the options are 0)."""
+    reasons = []
+    for metric, option in CONTEST_BELOW.items():
+        bound, value = options.get(option, 0), metrics.get(metric)
+        if value is not None and bound > 0 and value < bound:
+            reasons.append(f"{metric} {value:.3g} is below pipeline.{option} = {bound:g}")
+    return reasons
 
 
 def grid_follows_voxelize(config) -> dict:

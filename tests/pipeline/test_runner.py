@@ -425,6 +425,9 @@ def toy_contest(toy_fallback, monkeypatch):
     stages[2] = registry.Stage("c", "toy_stages", "stage_q", {"Xb": "b.Xb"}, {"limit": (0.0, None)})
     monkeypatch.setattr(registry, "ALL_STAGES", tuple(stages))
     monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
+    # the toy meshes' means are their mid values, all below compare_grid_mean_below = 0.9: only the
+    # minimum starts a comparison here (test_a_polycube_mesh_below_the_mean_bound_meets_the_grid_mesh)
+    monkeypatch.setattr(runner, "CONTEST_BELOW", {"hex.min_scaled_jacobian": "compare_grid_below"})
     toy_stages.QUALITY_CALLS["q"] = 0
     return toy_fallback
 
@@ -477,6 +480,23 @@ def test_a_poor_polycube_mesh_gives_way_to_a_better_grid_mesh(toy_contest):
     kept = _run(src, out, ["b.offset=0.1", "pipeline.compare_grid_below=0"])
     assert [r.status for r in kept.rows] == ["cached"] * 4 and kept.rows[-1].folder == out / "03_c"
     assert _route(out / "03_c") == pytest.approx(0.1) and _route(out / "03_c_runner_up") == 0.5
+
+
+def test_a_polycube_mesh_below_the_mean_bound_meets_the_grid_mesh(toy_contest, monkeypatch):
+    monkeypatch.setattr(runner, "CONTEST_BELOW", {"hex.min_scaled_jacobian": "compare_grid_below",
+                                                  "hex.mean_scaled_jacobian": "compare_grid_mean_below"})
+    src, out = toy_contest
+    above = ["b.offset=0.4", "pipeline.compare_grid_below=0.3"]
+    res = _run(src, out, above + ["pipeline.compare_grid_mean_below=0"])
+    assert [r.name for r in res.rows] == ["input", "a", "b", "c"] and toy_stages.FALLBACK_CALLS["g"] == 0
+    mean = _summary(out)["hex.mean_scaled_jacobian"]
+    res = _run(src, out, above + [f"pipeline.compare_grid_mean_below={mean + 0.01}"])
+    assert [r.name for r in res.rows][-2:] == ["c", "c"] and toy_stages.FALLBACK_CALLS["g"] == 1
+    summary = _summary(out)
+    assert summary["contest.reason"] == (f"hex.mean_scaled_jacobian {mean:.3g} is below "
+                                         f"pipeline.compare_grid_mean_below = {mean + 0.01:g}")
+    assert summary["contest.runner_up.hex.mean_scaled_jacobian" if summary["contest.kept"] == "grid"
+                   else "hex.mean_scaled_jacobian"] == pytest.approx(mean)
 
 
 def test_clearing_a_stage_clears_its_runner_up_mesh_too(toy_contest):
