@@ -14,7 +14,8 @@ by its label (§4.3 item 3). An axis is reported feasible only when that LP is: 
 labels (§4.2) is no longer the LP geometry, because its own coordinates solve every LP on it by
 construction (it hides a missing step by folding the wall, and folded walls carry no row there). It is
 kept as a witness: ``quick_polycube_flipped`` (and per axis ``quick_polycube_flipped_axes``) counts the
-faces it folds.
+faces it folds. Last, turning points of the labels kept are taken out of their boundaries by
+relabelling a few faces (:mod:`._turning`).
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 13
+VERSION = 14
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -52,6 +53,7 @@ class RepairMetrics:
     opposite_bands: int
     coplanar_cuts: int                 # fans relabelled where +d and -d charts shared a plane class (vertex touches)
     cleanup_changed: int               # faces relabelled by the local cleanup
+    turning_point_edits: int           # relabels that took a turning point out of a boundary (counted in cleanup_changed)
     stopped_by_guard: bool             # a labelling signature repeated
     strict_cuts: bool                  # the labels come from the second, strict-cuts pass of the loop
     quick_polycube_flipped: int        # flipped or degenerate faces of the fast polycube of the result (after repair)
@@ -186,6 +188,11 @@ def repair(
             report, reverted = before, True
             qp = quick_polycube(Ys, surf.F, L)
             flipped = (qp.n_flipped, qp.n_flipped, flipped_per_axis(Ys, surf.F, L, qp.P).sum(axis=1).tolist())
+    if enabled and opt.unturn and report.turning_points:
+        _loop.unturn(Ys, surf.F, surf.TT, opt, out)  # on the labels kept: see its docstring
+        report = check_labeling(Ys, surf.F, out.L)
+        q = quick_polycube(Ys, surf.F, out.L)
+        flipped = (q.n_flipped, flipped[1], flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist())
     result = _in_caller_order(_result(out, L, report, flipped, enabled, reverted), order)
     if strict.ON:
         _check_result(result, len(F))
@@ -228,6 +235,7 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
         opposite_bands=int(out.opposite_bands),
         coplanar_cuts=int(out.coplanar_cuts),
         cleanup_changed=int(out.cleanup_changed),
+        turning_point_edits=int(out.turning_point_edits),
         stopped_by_guard=bool(out.stopped_by_guard),
         strict_cuts=bool(out.strict_cuts),
         quick_polycube_flipped=int(flipped[0]),

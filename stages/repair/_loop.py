@@ -36,6 +36,7 @@ from ..mesh.labeling_graph import labeling_graph
 from ..mesh.validity import check_labeling
 from . import _axis_lp, _bands, _opposite
 from ._corners import split_corners
+from ._turning import remove_turning_points
 from ._quick_polycube import quick_polycube
 from ._surface import Surface
 from ._witness import conflict_region
@@ -60,6 +61,7 @@ class Options:
     max_chart_fraction: float = 0.3
     cleanup: bool = True
     split_corners: bool = True   # final one-ring fan relabels at strictly invalid corners (§4.5.6), counted as cleanup
+    unturn: bool = True          # relabels at turning points of the kept labels (V4, :func:`unturn`), counted as cleanup
     lp_region_rings: int = 3     # slack LP on the loop region widened by this many vertex rings; < 0: whole surface
     strict_cuts: bool = False    # every jump must cut its chart (the LP solved again without the others)
     min_progress: float = 0.5    # stop when a round does not remove this fraction of the previous round's LP slack
@@ -81,6 +83,7 @@ class Outcome:
     opposite_bands: int = 0
     coplanar_cuts: int = 0
     cleanup_changed: int = 0
+    turning_point_edits: int = 0
     stopped_by_guard: bool = False
     strict_cuts: bool = False      # the labels come from the strict-cuts pass
 
@@ -338,6 +341,38 @@ def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome, axes=()):
         out.opposite_bands += bands
         out.L = Lt
     return kept_axes
+
+
+def unturn(Y, F, TT, opt: Options, out: Outcome):
+    """Relabel faces at the turning points of ``out.L`` (:func:`._turning.remove_turning_points`); an
+    edit is kept only if no more axes are infeasible than ``out.infeasible_after`` and the fast polycube
+    of the labels gets at most two more flipped or degenerate faces per relabelled face (as for
+    :func:`_split_corners`). Updates ``out.L`` and ``out.infeasible_after``.
+
+    The repair runs it on the labels it keeps, repaired or not (:func:`stages.repair.repair`), because
+    the fast polycube, which decides that, does not see turning points: it folds more faces with
+    hexme_i03o_m3's 6 turning points gone (106 against 97), where the polycube stage folds fewer
+    tets and faces (33 against 82)."""
+    state = {"L": out.L, "flipped": None, "axes": list(out.infeasible_after)}
+
+    def accept(Lx):
+        if state["flipped"] is None:  # only when there is a turning point
+            state["flipped"] = quick_polycube(Y, F, out.L).n_flipped
+        n = quick_polycube(Y, F, Lx).n_flipped
+        if n > state["flipped"] + 2 * int((Lx != state["L"]).sum()):
+            return False
+        new = infeasible_axes(Y, F, Lx, opt, out)
+        if len(new) > len(state["axes"]):
+            return False
+        state.update(L=Lx, flipped=n, axes=new)
+        return True
+
+    Lt, n_edits = remove_turning_points(Y, F, out.L, TT, accept=accept)
+    if n_edits:
+        out.cleanup_changed += int((Lt != out.L).sum())
+        out.turning_point_edits += n_edits
+        out.L = Lt
+        out.infeasible_after = state["axes"]
 
 
 def _split_corners(Y, F, TT, opt: Options, out: Outcome):
