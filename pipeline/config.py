@@ -79,8 +79,7 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         comparison for the minimum.
     compare_grid_mean_below : float
         The same comparison for a polycube mesh whose mean scaled Jacobian is below this (0: none for the
-        mean): once the repair tidied hexme_i02o_m2's labels, its polycube mesh (0.353 / 0.899 / 0.98 %)
-        was below the grid mesh of its tets (0.388 / 0.902 / 0.95 %).
+        mean): the grid mesh can meet the mean target where the polycube mesh misses it.
     contest_min_sj : float
         The min scaled Jacobian target of that comparison (0: left out of it); apart from
         ``compare_grid_below``, so that comparing more meshes does not change how they are scored (tied
