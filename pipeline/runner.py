@@ -104,8 +104,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     most, :func:`registry.refine_tets`); the run folder remembers the finer parameters
     (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
     A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]``, or
-    whose mean is below ``config["pipeline"]["compare_grid_mean_below"]``, is compared with the grid mesh of the same tets, and the better one is kept (the other one in the
-    stage's runner-up folder, :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
+    whose mean is below ``config["pipeline"]["compare_grid_mean_below"]``, is compared with the grid
+    mesh of the same tets, and the better one is kept (the other one in the stage's runner-up folder,
+    :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
     inverted hexes, the grid route runs alongside its postprocess in a child process
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
     """

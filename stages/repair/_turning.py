@@ -43,9 +43,9 @@ def remove_turning_points(V, F, L, TT, *, accept=None, max_rings: int = 3, min_f
     -----
     At a turning point v of the boundary between charts A and B, the candidates are the faces of A
     within k vertex rings of v taking B's label, and those of B taking A's, for k = 1 .. ``max_rings``
-    (narrowest first; of the two, the one whose faces fit their new label best first). The first candidate that lowers the number of turning points, does not raise
-    the V1 + V2 + V3s count and passes ``accept`` is kept; the turning points are then found again.
-    Deterministic.
+    (narrowest first; of the two, the one whose faces fit their new label best first). The first
+    candidate that lowers the number of turning points, does not raise the V1 + V2 + V3s count and
+    passes ``accept`` is kept; the turning points are then found again. Deterministic.
     """
     L = np.asarray(L, dtype=np.int8).copy()
     N, _ = face_normals(V, F)
