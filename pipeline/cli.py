@@ -229,7 +229,8 @@ class _ProgressHooks:
         if "contest.kept" not in info:
             self.console.print(f"[yellow]The polycube mesh's {info['contest.reason']}[/yellow]; meshing with the grid "
                                "mesher too, to keep the mesh nearer the quality targets "
-                               "(pipeline.compare_grid_below and compare_grid_mean_below = 0 turn this off).")
+                               "(pipeline.compare_grid_below, compare_grid_mean_below and compare_grid_hausdorff_above = 0 "
+                               "turn this off).")
         elif "contest.grid_error" in info:
             from rich.markup import escape
 

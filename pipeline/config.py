@@ -29,6 +29,7 @@ def _extra_tables():
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
                                             "max_polycube_hausdorff": (0.0, None),
                                             "compare_grid_below": (0.0, 1.0), "compare_grid_mean_below": (0.0, 1.0),
+                                            "compare_grid_hausdorff_above": (0.0, None),
                                             "contest_min_sj": (0.0, 1.0),
                                             "contest_mean_sj": (0.0, 1.0),
                                             "contest_hausdorff": (0.0, None)})}
@@ -37,7 +38,7 @@ def _extra_tables():
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
                      tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
                      max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
-                     compare_grid_mean_below: float = 0.9,
+                     compare_grid_mean_below: float = 0.9, compare_grid_hausdorff_above: float = 0.01,
                      contest_min_sj: float = 0.3, contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01,
                      grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.
@@ -80,6 +81,9 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     compare_grid_mean_below : float
         The same comparison for a polycube mesh whose mean scaled Jacobian is below this (0: none for the
         mean): the grid mesh can meet the mean target where the polycube mesh misses it.
+    compare_grid_hausdorff_above : float
+        The same for a polycube mesh whose Hausdorff distance (``hex.hausdorff_rel``) is above this
+        (0: none for the distance).
     contest_min_sj : float
         The min scaled Jacobian target of that comparison (0: left out of it); apart from
         ``compare_grid_below``, so that comparing more meshes does not change how they are scored (tied

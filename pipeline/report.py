@@ -324,8 +324,8 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
                                 if f"contest.runner_up.hex.{m}" in contest)
             text += (f" and the mesh nearer the quality targets is kept. The {'polycube' if contest['contest.kept'] == 'grid' else 'grid'} "
                      f"mesh ({figures}) is in <code>{_e(contest.get('contest.runner_up_folder', ''))}</code>; "
-                     "<code>pipeline.compare_grid_below = 0</code> and <code>compare_grid_mean_below = 0</code> keep any "
-                     "polycube mesh that meets the bounds.")
+                     "<code>pipeline.compare_grid_below</code>, <code>compare_grid_mean_below</code> and "
+                     "<code>compare_grid_hausdorff_above = 0</code> keep any polycube mesh that meets the bounds.")
     elif fell_back:
         cls = "warn" if cls == "ok" else cls
         title += " (grid fallback)"

@@ -104,8 +104,8 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     most, :func:`registry.refine_tets`); the run folder remembers the finer parameters
     (:data:`TET_REFINEMENT_FILE`), so a rerun with the same input and configuration starts from them.
     A polycube mesh whose min scaled Jacobian is below ``config["pipeline"]["compare_grid_below"]``, or
-    whose mean is below ``config["pipeline"]["compare_grid_mean_below"]``, is compared with the grid
-    mesh of the same tets, and the better one is kept (the other one in the stage's runner-up folder,
+    whose mean or Hausdorff distance misses ``compare_grid_mean_below`` or ``compare_grid_hausdorff_above``
+    (:data:`CONTEST_BOUNDS`), is compared with the grid mesh of the same tets, and the better one is kept (the other one in the stage's runner-up folder,
     :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
     inverted hexes, the grid route runs alongside its postprocess in a child process
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
@@ -514,18 +514,22 @@ def _broken_bounds(metrics, options) -> list[str]:
     return broken
 
 
-#: the polycube mesh's figures that, below a ``pipeline`` option, make it meet the grid mesh
-CONTEST_BELOW = {"hex.min_scaled_jacobian": "compare_grid_below", "hex.mean_scaled_jacobian": "compare_grid_mean_below"}
+#: the polycube mesh's figures that make it meet the grid mesh: metric -> (``pipeline`` option, "min" when a
+#: value below the option does, "max" when one above it does)
+CONTEST_BOUNDS = {"hex.min_scaled_jacobian": ("compare_grid_below", "min"),
+                  "hex.mean_scaled_jacobian": ("compare_grid_mean_below", "min"),
+                  "hex.hausdorff_rel": ("compare_grid_hausdorff_above", "max")}
 
 
 def _contest_reasons(metrics, options) -> list[str]:
     """Why a polycube mesh with these ``metrics`` is compared with the grid mesh under the ``pipeline``
-    ``options`` (:data:`CONTEST_BELOW`), one phrase each; empty when it is not (or the options are 0)."""
+    ``options`` (:data:`CONTEST_BOUNDS`), one phrase each; empty when it is not (or the options are 0)."""
     reasons = []
-    for metric, option in CONTEST_BELOW.items():
+    for metric, (option, kind) in CONTEST_BOUNDS.items():
         bound, value = options.get(option, 0), metrics.get(metric)
-        if value is not None and bound > 0 and value < bound:
-            reasons.append(f"{metric} {value:.3g} is below pipeline.{option} = {bound:g}")
+        if value is None or not bound > 0 or (value >= bound if kind == "min" else value <= bound):
+            continue
+        reasons.append(f"{metric} {value:.3g} is {'below' if kind == 'min' else 'above'} pipeline.{option} = {bound:g}")
     return reasons
 
 

@@ -427,7 +427,7 @@ def toy_contest(toy_fallback, monkeypatch):
     monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
     # the toy meshes' means are their mid values, all below compare_grid_mean_below = 0.9: only the
     # minimum starts a comparison here (test_a_polycube_mesh_below_the_mean_bound_meets_the_grid_mesh)
-    monkeypatch.setattr(runner, "CONTEST_BELOW", {"hex.min_scaled_jacobian": "compare_grid_below"})
+    monkeypatch.setattr(runner, "CONTEST_BOUNDS", {"hex.min_scaled_jacobian": ("compare_grid_below", "min")})
     toy_stages.QUALITY_CALLS["q"] = 0
     return toy_fallback
 
@@ -483,8 +483,8 @@ def test_a_poor_polycube_mesh_gives_way_to_a_better_grid_mesh(toy_contest):
 
 
 def test_a_polycube_mesh_below_the_mean_bound_meets_the_grid_mesh(toy_contest, monkeypatch):
-    monkeypatch.setattr(runner, "CONTEST_BELOW", {"hex.min_scaled_jacobian": "compare_grid_below",
-                                                  "hex.mean_scaled_jacobian": "compare_grid_mean_below"})
+    monkeypatch.setattr(runner, "CONTEST_BOUNDS", {"hex.min_scaled_jacobian": ("compare_grid_below", "min"),
+                                                   "hex.mean_scaled_jacobian": ("compare_grid_mean_below", "min")})
     src, out = toy_contest
     above = ["b.offset=0.4", "pipeline.compare_grid_below=0.3"]
     res = _run(src, out, above + ["pipeline.compare_grid_mean_below=0"])
@@ -497,6 +497,18 @@ def test_a_polycube_mesh_below_the_mean_bound_meets_the_grid_mesh(toy_contest, m
                                          f"pipeline.compare_grid_mean_below = {mean + 0.01:g}")
     assert summary["contest.runner_up.hex.mean_scaled_jacobian" if summary["contest.kept"] == "grid"
                    else "hex.mean_scaled_jacobian"] == pytest.approx(mean)
+
+
+def test_the_comparison_names_every_bound_the_polycube_mesh_misses():
+    options = {"compare_grid_below": 0.3, "compare_grid_mean_below": 0.9, "compare_grid_hausdorff_above": 0.01}
+    good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.005}
+    assert runner._contest_reasons(good, options) == []
+    poor = {**good, "hex.min_scaled_jacobian": 0.2, "hex.hausdorff_rel": 0.02}
+    assert runner._contest_reasons(poor, options) == [
+        "hex.min_scaled_jacobian 0.2 is below pipeline.compare_grid_below = 0.3",
+        "hex.hausdorff_rel 0.02 is above pipeline.compare_grid_hausdorff_above = 0.01"]
+    assert runner._contest_reasons(poor, dict.fromkeys(options, 0)) == []  # 0: no comparison
+    assert runner._contest_reasons({}, options) == []  # no figures (a failed postprocess): none either
 
 
 def test_clearing_a_stage_clears_its_runner_up_mesh_too(toy_contest):
