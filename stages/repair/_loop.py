@@ -183,14 +183,19 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
 
 
 def _finish(Y, F, TT, invalidity, opt: Options, out: Outcome, axes):
-    """The end of the loop, with ``axes`` still infeasible: the last cleanup (:func:`_tidy`), then, when
-    no axis is infeasible, the corner splits; then the coplanar cuts (:func:`_cut_coplanar`). Sets
-    ``out.infeasible_after``."""
-    axes = _tidy(Y, F, TT, invalidity, opt, out, axes)
-    if not axes and opt.split_corners:
-        _split_corners(Y, F, TT, opt, out)
+    """The end of the loop, with ``axes`` still infeasible: when none is, the last cleanup (:func:`_tidy`)
+    and the corner splits; then the coplanar cuts (:func:`_cut_coplanar`); then, when some axis is still
+    infeasible, the last cleanup (hexme_i02o_m2: tidied before the cuts, its labels had one axis
+    infeasible instead of two, and the cuts, held to those, were not kept). Sets ``out.infeasible_after``."""
+    if not axes:
+        _tidy(Y, F, TT, invalidity, opt, out)
+        if opt.split_corners:
+            _split_corners(Y, F, TT, opt, out)
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
-    out.infeasible_after = list(axes) if cut_axes is None else cut_axes
+    axes = list(axes) if cut_axes is None else cut_axes
+    if axes:  # unfinished: tidied after the cuts, whose guard would reject them on the tidied labels
+        axes = _tidy(Y, F, TT, invalidity, opt, out, axes)
+    out.infeasible_after = axes
 
 
 def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
@@ -313,8 +318,10 @@ def _untie(F, L, invalidity, out: Outcome, max_passes: int = 3):
 
 def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome, axes=()):
     """The cleanup without its teeth and without sparing the steps, after opposite-label bands or without
-    them, whichever leaves the labels least invalid, when that is less invalid than before and leaves no
-    more axes infeasible than ``axes`` (those of ``out.L``); returns the infeasible axes of the labels kept.
+    them, whichever leaves the labels least invalid, when that is less invalid than before, leaves no
+    more axes infeasible than ``axes`` (those of ``out.L``) and no more +d and -d charts touching in one
+    plane class (the cleanup can merge a coplanar cut's fan back); returns the infeasible axes of the
+    labels kept.
 
     The rounds spare the step bands from the cleanup, and the last round's steps can leave one- or
     two-face charts at a band's end or touch an opposite chart (hexme_i02o_m2: 3 such charts and one
@@ -328,10 +335,11 @@ def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome, axes=()):
         return axes
     Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
     best = (invalidity(out.L), out.L, 0, axes)
+    touches = len(_opposite.coplanar_opposite_touches(F, out.L, len(Y))[0])
     for start, bands in ((out.L, 0), (Lo, n_bands)):
         Lc, _ = cleanup(Y, F, start, teeth=False, TT=TT)
         score = invalidity(Lc)
-        if score < best[0]:
+        if score < best[0] and len(_opposite.coplanar_opposite_touches(F, Lc, len(Y))[0]) <= touches:
             new = infeasible_axes(Y, F, Lc, opt, out)
             if len(new) <= len(axes):
                 best = (score, Lc, bands, new)
