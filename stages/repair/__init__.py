@@ -34,7 +34,7 @@ from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 15
+VERSION = 16
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 

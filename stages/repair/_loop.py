@@ -183,19 +183,42 @@ def run(surf: Surface, Y, L, opt: Options) -> Outcome:
 
 
 def _finish(Y, F, TT, invalidity, opt: Options, out: Outcome, axes):
-    """The end of the loop, with ``axes`` still infeasible: when none is, the last cleanup (:func:`_tidy`)
-    and the corner splits; then the coplanar cuts (:func:`_cut_coplanar`); then, when some axis is still
-    infeasible, the last cleanup (hexme_i02o_m2: tidied before the cuts, its labels had one axis
-    infeasible instead of two, and the cuts, held to those, were not kept). Sets ``out.infeasible_after``."""
+    """The end of the loop, with ``axes`` still infeasible: the last cleanup (:func:`_tidy`), when no
+    axis is infeasible the corner splits, then the coplanar cuts (:func:`_cut_coplanar`). Sets
+    ``out.infeasible_after``.
+
+    An unfinished repair is also tidied the other way round, the cuts first, and that order is kept when
+    it leaves fewer +d and -d charts touching in one plane class: tidied first, hexme_i02o_m2's labels
+    had one axis infeasible instead of two, and its cuts, held to that, were not kept (the polycube met a
+    +Y and a -Y chart in one plane); cinolib_bunny's labels, tidied first, give a better polycube mesh
+    (min SJ 0.468 against 0.358 on the same tets) and keep no touch."""
     if not axes:
         _tidy(Y, F, TT, invalidity, opt, out)
         if opt.split_corners:
             _split_corners(Y, F, TT, opt, out)
+        _cut(Y, F, TT, invalidity, opt, out, [])
+        return
+    tidied_first = dataclasses.replace(out)
+    _cut(Y, F, TT, invalidity, opt, tidied_first, _tidy(Y, F, TT, invalidity, opt, tidied_first, axes))
+    kept, touches = tidied_first, _n_touches(Y, F, tidied_first.L)
+    if touches:
+        cut_first = dataclasses.replace(out)
+        _cut(Y, F, TT, invalidity, opt, cut_first, axes)
+        cut_first.infeasible_after = _tidy(Y, F, TT, invalidity, opt, cut_first, cut_first.infeasible_after)
+        if _n_touches(Y, F, cut_first.L) < touches:
+            kept = cut_first
+    out.__dict__.update(kept.__dict__)
+
+
+def _cut(Y, F, TT, invalidity, opt: Options, out: Outcome, axes):
+    """:func:`_cut_coplanar` held to ``axes``; sets ``out.infeasible_after``."""
     cut_axes = _cut_coplanar(Y, F, TT, invalidity, out, guard=(opt, axes))
-    axes = list(axes) if cut_axes is None else cut_axes
-    if axes:  # unfinished: tidied after the cuts, whose guard would reject them on the tidied labels
-        axes = _tidy(Y, F, TT, invalidity, opt, out, axes)
-    out.infeasible_after = axes
+    out.infeasible_after = list(axes) if cut_axes is None else cut_axes
+
+
+def _n_touches(Y, F, L) -> int:
+    """Vertices where +d and -d charts touch in one plane class (:func:`._opposite.coplanar_opposite_touches`)."""
+    return len(_opposite.coplanar_opposite_touches(F, L, len(Y))[0])
 
 
 def _cut_coplanar(Y, F, TT, invalidity, out: Outcome, guard):
@@ -335,11 +358,11 @@ def _tidy(Y, F, TT, invalidity, opt: Options, out: Outcome, axes=()):
         return axes
     Lo, n_bands = _opposite.separate_opposite(Y, F, out.L, TT, invalidity)
     best = (invalidity(out.L), out.L, 0, axes)
-    touches = len(_opposite.coplanar_opposite_touches(F, out.L, len(Y))[0])
+    touches = _n_touches(Y, F, out.L)
     for start, bands in ((out.L, 0), (Lo, n_bands)):
         Lc, _ = cleanup(Y, F, start, teeth=False, TT=TT)
         score = invalidity(Lc)
-        if score < best[0] and len(_opposite.coplanar_opposite_touches(F, Lc, len(Y))[0]) <= touches:
+        if score < best[0] and _n_touches(Y, F, Lc) <= touches:
             new = infeasible_axes(Y, F, Lc, opt, out)
             if len(new) <= len(axes):
                 best = (score, Lc, bands, new)
