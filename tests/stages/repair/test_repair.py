@@ -436,3 +436,29 @@ def test_an_unfinished_repair_is_tidied_without_more_infeasible_axes(ring):
     left = _loop._tidy(Y, surf.F, surf.TT, lambda Lx: invalidity_count(Y, surf.F, Lx, surf.TT)[0], opt, out, axes)
     assert check_labeling(Y, surf.F, out.L).valid and np.array_equal(out.L, L)
     assert left == [2] and out.cleanup_changed == 1
+
+
+@pytest.mark.parametrize("touches, kept", [({"tidy-cut": 1, "cut-tidy": 0}, "cut-tidy"),
+                                           ({"tidy-cut": 0, "cut-tidy": 0}, "tidy-cut"),
+                                           ({"tidy-cut": 1, "cut-tidy": 1}, "tidy-cut")])
+def test_unfinished_repair_keeps_the_tidy_and_cut_order_with_fewer_touches(monkeypatch, touches, kept):
+    """hexme_i02o_m2: tidied first, its coplanar cuts were refused and a +Y and a -Y chart met in one
+    plane; cut first, they were kept. Tidied first is kept on a tie (cinolib_bunny's better mesh)."""
+    def tidy(Y, F, TT, invalidity, opt, out, axes=()):
+        out.L = out.L + ["tidy"]
+        return list(axes)
+
+    def cut(Y, F, TT, invalidity, out, guard):
+        out.L = out.L + ["cut"]
+        return None
+
+    monkeypatch.setattr(_loop, "_tidy", tidy)
+    monkeypatch.setattr(_loop, "_cut_coplanar", cut)
+    monkeypatch.setattr(_loop, "_n_touches", lambda Y, F, L: touches["-".join(L)])
+    out = _loop.Outcome(L=[])
+    _loop._finish(None, None, None, None, _loop.Options(), out, [0])
+    assert "-".join(out.L) == kept and out.infeasible_after == [0]
+    finished = _loop.Outcome(L=[])  # every axis feasible: tidied first, no second order tried
+    monkeypatch.setattr(_loop, "_split_corners", lambda *a: None)
+    _loop._finish(None, None, None, None, _loop.Options(), finished, [])
+    assert finished.L == ["tidy", "cut"] and finished.infeasible_after == []
