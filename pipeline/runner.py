@@ -500,12 +500,13 @@ def _shown(prior, rows):
     return prior + rows[1:] if prior else rows
 
 
-def _broken_bounds(metrics, options) -> list[str]:
-    """What a polycube mesh with these ``metrics`` breaks of :data:`registry.QUALITY_BOUNDS` under the
-    ``pipeline`` ``options``, one phrase each ("hex.min_scaled_jacobian 0.01 is below
-    pipeline.min_polycube_sj = 0.05"); empty when it meets them all (or they are 0, no bound)."""
+def _broken_bounds(metrics, options, bounds=None) -> list[str]:
+    """What a polycube mesh with these ``metrics`` breaks of ``bounds`` (metric -> (``pipeline`` option,
+    "min" or "max"); default :data:`registry.QUALITY_BOUNDS`) under the ``pipeline`` ``options``, one
+    phrase each ("hex.min_scaled_jacobian 0.01 is below pipeline.min_polycube_sj = 0.05"); empty when it
+    meets them all (or they are 0, no bound)."""
     broken = []
-    for metric, (option, kind) in registry.QUALITY_BOUNDS.items():
+    for metric, (option, kind) in (registry.QUALITY_BOUNDS if bounds is None else bounds).items():
         bound, value = options.get(option, 0), metrics.get(metric)
         if value is None or not bound > 0:
             continue
@@ -524,13 +525,7 @@ CONTEST_BOUNDS = {"hex.min_scaled_jacobian": ("compare_grid_below", "min"),
 def _contest_reasons(metrics, options) -> list[str]:
     """Why a polycube mesh with these ``metrics`` is compared with the grid mesh under the ``pipeline``
     ``options`` (:data:`CONTEST_BOUNDS`), one phrase each; empty when it is not (or the options are 0)."""
-    reasons = []
-    for metric, (option, kind) in CONTEST_BOUNDS.items():
-        bound, value = options.get(option, 0), metrics.get(metric)
-        if value is None or not bound > 0 or (value >= bound if kind == "min" else value <= bound):
-            continue
-        reasons.append(f"{metric} {value:.3g} is {'below' if kind == 'min' else 'above'} pipeline.{option} = {bound:g}")
-    return reasons
+    return _broken_bounds(metrics, options, CONTEST_BOUNDS)
 
 
 def grid_follows_voxelize(config) -> dict:

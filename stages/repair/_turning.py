@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import labels
-from ..mesh.label_cleanup import invalidity_count
+from ..mesh.labeling_graph import labeling_graph
 from ..mesh.simplices import face_normals
-from ..mesh.validity import labeling_report
+from ..mesh.validity import invalidity, labeling_report
 
 
 def remove_turning_points(V, F, L, TT, *, accept=None, max_rings: int = 3, min_fidelity: float = -0.25,
@@ -49,8 +49,8 @@ def remove_turning_points(V, F, L, TT, *, accept=None, max_rings: int = 3, min_f
     """
     L = np.asarray(L, dtype=np.int8).copy()
     N, _ = face_normals(V, F)
-    report, details = labeling_report(V, F, L)
-    base = invalidity_count(V, F, L, TT)[0]
+    report, details = _report(V, F, L, TT)
+    base = invalidity(report)
     n_edits = 0
     while report.turning_points and n_edits < max_edits:
         kept = None
@@ -86,10 +86,15 @@ def _first_accepted(V, F, L, TT, N, g, v, b, n_turning, base, accept, max_rings,
         for _, faces, lab in sorted(cands, key=lambda c: c[0]):  # the faces that fit their new label best first
             trial = L.copy()
             trial[faces] = lab
-            report, details = labeling_report(V, F, trial)
+            report, details = _report(V, F, trial, TT)
             if report.turning_points >= n_turning:
                 continue
-            score = invalidity_count(V, F, trial, TT)[0]
+            score = invalidity(report)  # V1 + V2 + V3s of the graph the report was built on
             if score <= base and (accept is None or accept(trial)):
                 return trial, score, report, details
     return None
+
+
+def _report(V, F, L, TT):
+    """:func:`stages.mesh.validity.labeling_report` on the labelling graph built with the adjacency ``TT``."""
+    return labeling_report(V, F, L, graph=labeling_graph(V, F, L, TT=TT))
