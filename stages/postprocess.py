@@ -25,8 +25,8 @@
    cube_minus_sphere 0.28 -> 0.54, the kitten 0.017 -> 0.079).
 5. Polishes of the kept mesh: the min-SJ search again, scored by the mean as much (``polish_target``),
    then, when the hex surface is farther than ``fit_hausdorff`` from the input, its surface points move
-   along the input to shrink the quads in error (stages/mesh/boundary_fit.py), then the interior points
-   alone for the mean, no hex going below a floor (``mean_polish``).
+   along the input to shrink the quads in error (stages/mesh/boundary_fit.py), then all points for the
+   mean, the surface ones within the fit's distance goal, no hex going below a floor (``mean_polish``).
 
 Quality: hex scaled Jacobian = min over the 8 corners of det of the normalised edge vectors (no centre
 Jacobian; stages/mesh/hex_quality.py). hausdorff_rel = symmetric Hausdorff distance between the
@@ -59,7 +59,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 35
+VERSION = 36
 
 
 @dataclass(frozen=True)
@@ -216,14 +216,21 @@ def postprocess(
         these five; below 0.9 (every polished hex), the means rose by up to another 0.015 but the minima
         fell on fertility's grid mesh (0.271 -> 0.187) and hexme_n05o (0.503 -> 0.456).
     mean_polish : bool
-        With ``optimize``, last, the interior points of the kept mesh move to raise the mean scaled
-        Jacobian of their hexes (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`): a move may lower
-        a hex, but not below ``mean_polish_floor`` nor below the mesh's minimum. The boundary stays
-        where it is, so the Hausdorff distance does not change. The searches before it may not lower the
-        worst hex of a point, which holds the mean where a point's hexes are all good but unequal.
-        Postprocess on the 27 raw meshes kept by the bench run of ad40132, mean SJ: higher on all (the
-        kitten 0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 -> 0.934), no
-        minimum lower.
+        With ``optimize``, last, the points of the kept mesh move to raise the mean scaled Jacobian of
+        their hexes (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`): a move may lower a hex, but
+        not below ``mean_polish_floor`` nor below the mesh's minimum. Interior points move freely and,
+        with ``project``, surface points off the feature curves in the input surface, as long as the
+        input stays within ``fit_hausdorff`` of the hex surface (or, where it is farther, within its own
+        distance; :func:`_mean_polish`). The searches before it may not lower the worst hex of a point,
+        which holds the mean where a point's hexes are all good but unequal. Postprocess on the 27 raw
+        meshes kept by the bench run of ad40132, interior points only, mean SJ: higher on all (the kitten
+        0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 -> 0.934), no minimum
+        lower. Sliding the surface points too, on the 34 meshes of the bench run of 5211b15 (kept and
+        runners-up; min / mean SJ / Hausdorff): higher means on all, by up to 0.016 (hexme_i03o_m3's grid
+        mesh 0.505 / 0.891 / 0.94 % -> 0.505 / 0.904 / 0.97 %, hexme_i04o's 0.868 -> 0.883, hexme_i15o_s8
+        0.919 -> 0.935, the kitten 0.362 / 0.912 -> 0.393 / 0.920 at 0.97 %), no minimum lower, no distance
+        above the goal that was not there before; unguarded, hexme_i25o's grid mesh ended at 1.04 %
+        (from 0.85 %).
     mean_polish_floor : float
         The scaled Jacobian below which the mean polish lowers no hex (the mesh's minimum, where higher).
     fit_hausdorff : float
@@ -338,7 +345,7 @@ def postprocess(
     if project and fit_hausdorff > 0 and fit_sweeps > 0 and len(best["Q"]):
         best, fit_floor = _fit(best, X, F, projector, fit_hausdorff, fit_min_sj, fit_sweeps)
     if optimize and mean_polish and len(best["H"]):
-        best = _mean_polish(best, mean_polish_floor)
+        best = _mean_polish(best, mean_polish_floor, X, F, projector, fit_hausdorff, slide=project)
     q = best["quality"]
     if len(best["Q"]):
         haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, _fit_spacing(best))
@@ -637,19 +644,72 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
     return dict(c, P=P, sj=sj, quality=_quality(sj, hausdorff_rel(P, T, X, F))), floor
 
 
-def _mean_polish(candidate, floor):
-    """The finished ``candidate`` with its interior points moved to raise the mean SJ of their hexes, no
-    hex going below ``floor`` or the candidate's minimum (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`)."""
+def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
+    """The finished ``candidate`` with its points moved to raise the mean SJ of their hexes, no hex going
+    below ``floor`` or the candidate's minimum (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`).
+
+    Interior points move freely and, with ``slide``, surface points (off the feature curves) in their
+    tangent plane and back onto the input, while the input, sampled as for the kept mesh's figures,
+    stays within ``limit`` (relative to its bbox diagonal) of the hex surface or, where it is already
+    farther, within its own distance: a run that ends farther is made again with the surface points near the input samples that
+    ended too far fixed (:data:`MEAN_SLIDE_ATTEMPTS` runs, then the surface stays where it is). The surface
+    points are where the mean gains: the padding hexes of a grid mesh, two fifths of its hexes, have their
+    outer quads where the staircase's projection put them.
+    """
+    import igl
+    from scipy.spatial import cKDTree
+
     c = candidate
+    floor = max(float(floor), float(c["sj"].min()))
+    slides = c["on_surface"] & (c["kind"] == 0) & slide
+    if not slides.any():
+        return _raise_mean(c, floor, slides, X, F, projector)
+    T = quads_to_triangles(c["Q"]).astype(np.int64)
+    samples = surface_samples(X, F, _fit_spacing(c))[0]
+
+    def distances(P):
+        return np.sqrt(igl.point_mesh_squared_distance(samples, P, T)[0])
+
+    allowed = max(limit * surface_diagonal(X, F), float(distances(c["P"]).max()))
+    boundary = np.flatnonzero(c["on_surface"])
+    tree = cKDTree(c["P"][boundary])
+    edge = mean_edge_length(c["P"], c["Q"])
+    for _ in range(MEAN_SLIDE_ATTEMPTS):
+        polished = _raise_mean(c, floor, slides, X, F, projector)
+        d = distances(polished["P"])
+        if d.max() <= allowed:
+            return polished
+        far = d > allowed
+        for near in tree.query_ball_point(samples[far], d[far] + edge):
+            slides[boundary[near]] = False
+    return _raise_mean(c, floor, np.zeros(len(c["P"]), dtype=bool), X, F, projector)
+
+
+#: runs of the mean polish with sliding surface points at most (:func:`_mean_polish`); the bench's kept
+#: meshes that slid needed at most two
+MEAN_SLIDE_ATTEMPTS = 3
+
+
+def _raise_mean(candidate, floor, slides, X, F, projector):
+    """``candidate`` after one mean-SJ search: interior points free, the ``slides`` points in the input
+    surface, the other surface points fixed."""
+    c = candidate
+    nP = len(c["P"])
     mobility = np.where(c["on_surface"], opt.FIXED, opt.FREE).astype(np.int8)
+    mobility[slides] = opt.IN_SURFACE
+    onto = np.where(slides, ON_FACE, -1).astype(np.int8)
+    none = np.zeros((nP, 3))
 
     def directions(Z, ids):
-        none = np.zeros((len(ids), 3))
-        return opt.pattern_directions(mobility[ids], none, none)
+        normals = hexmesh.point_normals(Z, c["Q"], nP)[ids] if slides.any() else none[ids]
+        return opt.pattern_directions(mobility[ids], normals, none[ids])
 
-    P, sj, _ = opt.raise_mean_jacobian(c["P"], c["H"], c["sj"], mobility, directions, lambda Z, ids, k: Z,
-                                       floor=max(float(floor), float(c["sj"].min())))
-    return dict(c, P=P, sj=sj, quality=_quality(sj, c["quality"].hausdorff_rel))
+    def land(Z, ids, k):
+        return projector.project(Z, onto[ids]) if slides.any() else Z
+
+    P, sj, _ = opt.raise_mean_jacobian(c["P"], c["H"], c["sj"], mobility, directions, land, floor=floor)
+    haus = hausdorff_rel(P, quads_to_triangles(c["Q"]), X, F) if slides.any() else c["quality"].hausdorff_rel
+    return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
 
 
 def _quality(sj, haus):

@@ -1,5 +1,6 @@
 """Tests of stages/postprocess.py and stages/mesh/hexmesh.py: padding, monotone smoothing, projection, quality."""
 import numpy as np
+import igl
 import pytest
 
 from stages.fold_release import relax_slid_surface, release_boundary_folds
@@ -483,7 +484,7 @@ def test_the_ends_of_a_feature_chain_are_surface_points_not_corners(box):
     assert (kind == 2).sum() == 8 and (kind == 1).sum() > 0
 
 
-def test_the_mean_polish_raises_the_mean_inside_and_leaves_the_boundary(curved):
+def test_the_mean_polish_raises_the_mean_and_keeps_the_surface_on_the_input(curved):
     m, X, F = curved
     for padding in ("on", "off"):
         before = postprocess(m.P, m.H, X, F, padding=padding, mean_polish=False)
@@ -491,11 +492,30 @@ def test_the_mean_polish_raises_the_mean_inside_and_leaves_the_boundary(curved):
         qb, qa = before.metrics.hex, after.metrics.hex
         assert qa.min_scaled_jacobian >= qb.min_scaled_jacobian - 1e-12
         assert qa.mean_scaled_jacobian >= qb.mean_scaled_jacobian - 1e-12
-        if padding == "on":  # measured: mean 0.9224 -> 0.9276 (unpadded: no move gains)
-            assert qa.mean_scaled_jacobian > qb.mean_scaled_jacobian + 0.003
         assert np.allclose(scaled_jacobian(after.P, after.H), after.sj)
         assert np.array_equal(after.H, before.H)
         Q, _ = hexmesh.boundary_quads(after.H)
         b = np.unique(Q)
-        assert np.array_equal(after.P[b], before.P[b])  # only interior points move
-        assert qa.hausdorff_rel == pytest.approx(qb.hausdorff_rel, abs=1e-12)
+        moved = b[np.linalg.norm(after.P[b] - before.P[b], axis=1) > 1e-12]
+        if padding == "on":  # measured: mean 0.9224 -> 0.9281 (0.9276 with the surface fixed; unpadded,
+            assert qa.mean_scaled_jacobian > qb.mean_scaled_jacobian + 0.005  # no move gains)
+            assert len(moved) > 0  # surface points slid ...
+        d = np.sqrt(igl.point_mesh_squared_distance(after.P[moved], X, F.astype(np.int64))[0])
+        assert d.max(initial=0.0) < 1e-9  # ... in the input surface
+        assert qa.hausdorff_rel <= max(0.01, qb.hausdorff_rel) + 1e-12  # within the fit's goal
+
+
+def test_the_mean_polish_keeps_the_surface_without_projection_or_room(curved):
+    m, X, F = curved
+    fixed = postprocess(m.P, m.H, X, F, padding="on", mean_polish=False, project=False)
+    after = postprocess(m.P, m.H, X, F, padding="on", project=False)
+    Q, _ = hexmesh.boundary_quads(after.H)
+    b = np.unique(Q)
+    assert np.array_equal(after.P[b], fixed.P[b])  # project=False: only interior points move
+    assert after.metrics.hex.mean_scaled_jacobian > fixed.metrics.hex.mean_scaled_jacobian
+    tight = postprocess(m.P, m.H, X, F, padding="on", mean_polish=False)
+    goal = 0.5 * tight.metrics.hex.hausdorff_rel  # a goal the mesh misses: it may get no farther
+    kept = postprocess(m.P, m.H, X, F, padding="on", fit_hausdorff=goal, mean_polish=False)
+    polished = postprocess(m.P, m.H, X, F, padding="on", fit_hausdorff=goal)
+    assert polished.metrics.hex.hausdorff_rel <= kept.metrics.hex.hausdorff_rel + 1e-12
+    assert polished.metrics.hex.mean_scaled_jacobian >= kept.metrics.hex.mean_scaled_jacobian
