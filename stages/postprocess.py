@@ -59,7 +59,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 36
+VERSION = 37
 
 
 @dataclass(frozen=True)
@@ -651,10 +651,13 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     Interior points move freely and, with ``slide``, surface points (off the feature curves) in their
     tangent plane and back onto the input, while the input, sampled as for the kept mesh's figures,
     stays within ``limit`` (relative to its bbox diagonal) of the hex surface or, where it is already
-    farther, within its own distance: a run that ends farther is made again with the surface points near the input samples that
-    ended too far fixed (:data:`MEAN_SLIDE_ATTEMPTS` runs, then the surface stays where it is). The surface
-    points are where the mean gains: the padding hexes of a grid mesh, two fifths of its hexes, have their
-    outer quads where the staircase's projection put them.
+    farther, within its own distance. The surface points near the input samples that are already nearly
+    that far (:data:`MEAN_SLIDE_NEAR`) stay fixed, and a run that ends farther is made again with those
+    near the samples that ended too far fixed too (:data:`MEAN_SLIDE_ATTEMPTS` runs, then the surface
+    stays where it is): fixing only after a run, the grid meshes of hexme_i25o_s40 (0.85 % within a goal
+    of 1 %) and hexme_n03o (1.30 % at its eight box corners) ended each run a little too far elsewhere
+    and kept their surfaces. The surface points are where the mean gains: the padding hexes of a grid mesh, two
+    fifths of its hexes, have their outer quads where the staircase's projection put them.
     """
     import igl
     from scipy.spatial import cKDTree
@@ -670,24 +673,33 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     def distances(P):
         return np.sqrt(igl.point_mesh_squared_distance(samples, P, T)[0])
 
-    allowed = max(limit * surface_diagonal(X, F), float(distances(c["P"]).max()))
+    d = distances(c["P"])
+    allowed = max(limit * surface_diagonal(X, F), float(d.max()))
     boundary = np.flatnonzero(c["on_surface"])
     tree = cKDTree(c["P"][boundary])
     edge = mean_edge_length(c["P"], c["Q"])
+    far = d > MEAN_SLIDE_NEAR * allowed
     for _ in range(MEAN_SLIDE_ATTEMPTS):
+        for near in tree.query_ball_point(samples[far], d[far] + MEAN_SLIDE_FREEZE * edge):
+            slides[boundary[near]] = False
         polished = _raise_mean(c, floor, slides, X, F, projector)
         d = distances(polished["P"])
         if d.max() <= allowed:
             return polished
         far = d > allowed
-        for near in tree.query_ball_point(samples[far], d[far] + edge):
-            slides[boundary[near]] = False
     return _raise_mean(c, floor, np.zeros(len(c["P"]), dtype=bool), X, F, projector)
 
 
-#: runs of the mean polish with sliding surface points at most (:func:`_mean_polish`); the bench's kept
-#: meshes that slid needed at most two
+#: runs of the mean polish with sliding surface points at most (:func:`_mean_polish`)
 MEAN_SLIDE_ATTEMPTS = 3
+
+#: the surface points fixed after a run ends too far: those within the distance of an input sample that
+#: ended too far plus this x the mean boundary edge length of it
+MEAN_SLIDE_FREEZE = 1.0
+
+#: the surface points near the input samples already farther than this x the allowed distance stay fixed
+#: from the first run on
+MEAN_SLIDE_NEAR = 0.8
 
 
 def _raise_mean(candidate, floor, slides, X, F, projector):
