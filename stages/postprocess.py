@@ -656,8 +656,8 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     near the samples that ended too far fixed too (:data:`MEAN_SLIDE_ATTEMPTS` runs, then the surface
     stays where it is): fixing only after a run, the grid meshes of hexme_i25o_s40 (0.85 % within a goal
     of 1 %) and hexme_n03o (1.30 % at its eight box corners) ended each run a little too far elsewhere
-    and kept their surfaces. The surface points are where the mean gains: the padding hexes of a grid mesh, two
-    fifths of its hexes, have their outer quads where the staircase's projection put them.
+    and kept their surfaces. The surface points are where the mean gains: the padding hexes of a grid
+    mesh, two fifths of its hexes, have their outer quads where the staircase's projection put them.
     """
     import igl
     from scipy.spatial import cKDTree
