@@ -225,12 +225,12 @@ def postprocess(
         which holds the mean where a point's hexes are all good but unequal. Postprocess on the 27 raw
         meshes kept by the bench run of ad40132, interior points only, mean SJ: higher on all (the kitten
         0.902 -> 0.913, hexme_i10o's grid mesh 0.876 -> 0.889, cinolib_bunny 0.927 -> 0.934), no minimum
-        lower. Sliding the surface points too, on the 34 meshes of the bench run of 5211b15 (kept and
-        runners-up; min / mean SJ / Hausdorff): higher means on all, by up to 0.016 (hexme_i03o_m3's grid
-        mesh 0.505 / 0.891 / 0.94 % -> 0.505 / 0.904 / 0.97 %, hexme_i04o's 0.868 -> 0.883, hexme_i15o_s8
-        0.919 -> 0.935, the kitten 0.362 / 0.912 -> 0.393 / 0.920 at 0.97 %), no minimum lower, no distance
-        above the goal that was not there before; unguarded, hexme_i25o's grid mesh ended at 1.04 %
-        (from 0.85 %).
+        lower. Sliding the surface points too, the bench run of d6378a5 over the raw meshes of the one of
+        5211b15 (min / mean SJ / Hausdorff): every mean higher or the same, by up to 0.015 (hexme_i03o_m3's
+        grid mesh 0.505 / 0.891 / 0.94 % -> 0.504 / 0.903 / 0.96 %, hexme_i04o's 0.868 -> 0.883,
+        hexme_i15o_s8 0.919 -> 0.934, the kitten 0.362 / 0.912 -> 0.380 / 0.919 at 0.97 %), minima within
+        0.01 either way, no distance above 1 % that was not; unguarded, hexme_i25o's grid mesh ended at
+        1.04 % (from 0.85 %).
     mean_polish_floor : float
         The scaled Jacobian below which the mean polish lowers no hex (the mesh's minimum, where higher).
     fit_hausdorff : float
