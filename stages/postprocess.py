@@ -711,16 +711,17 @@ def _raise_mean(candidate, floor, slides, X, F, projector):
     mobility[slides] = opt.IN_SURFACE
     onto = np.where(slides, ON_FACE, -1).astype(np.int8)
     none = np.zeros((nP, 3))
+    sliding = bool(slides.any())
 
     def directions(Z, ids):
-        normals = hexmesh.point_normals(Z, c["Q"], nP)[ids] if slides.any() else none[ids]
+        normals = hexmesh.point_normals(Z, c["Q"], nP)[ids] if sliding else none[ids]
         return opt.pattern_directions(mobility[ids], normals, none[ids])
 
     def land(Z, ids, k):
-        return projector.project(Z, onto[ids]) if slides.any() else Z
+        return projector.project(Z, onto[ids]) if sliding else Z
 
     P, sj, _ = opt.raise_mean_jacobian(c["P"], c["H"], c["sj"], mobility, directions, land, floor=floor)
-    haus = hausdorff_rel(P, quads_to_triangles(c["Q"]), X, F) if slides.any() else c["quality"].hausdorff_rel
+    haus = hausdorff_rel(P, quads_to_triangles(c["Q"]), X, F) if sliding else c["quality"].hausdorff_rel
     return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
 
 

@@ -82,10 +82,12 @@ def test_nothing_moves_where_no_quad_is_in_error(ball):
 @pytest.fixture(scope="module")
 def padded_ball():
     """Postprocess of a coarse radial ball grid (padded: min / mean SJ 0.72 / 0.89) at three fit goals:
-    none, one its minimum can meet (0.8 % of the diagonal; 0.95 % without the fit) and one it cannot."""
+    none, one its minimum can meet (0.8 % of the diagonal; 0.95 % without the fit) and one it cannot.
+    Without the mean polish, which comes after the fit and may raise the minimum (0.72 -> 0.76 with no
+    goal), so that the figures are the fit's."""
     P, H = ball_hexes(5, 0.0)
     V, F = shapes.sphere(radius=1.0, edge=0.05)
-    return {goal: postprocess(P, H, V, F, padding="on", fit_hausdorff=goal).metrics
+    return {goal: postprocess(P, H, V, F, padding="on", fit_hausdorff=goal, mean_polish=False).metrics
             for goal in (0.0, 0.008, 0.006)}
 
 
