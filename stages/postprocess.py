@@ -665,8 +665,13 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     c = candidate
     floor = max(float(floor), float(c["sj"].min()))
     slides = c["on_surface"] & (c["kind"] == 0) & slide
+
+    def unmoved_surface():
+        P, sj = _raise_mean(c, floor, np.zeros(len(c["P"]), dtype=bool), projector)
+        return dict(c, P=P, sj=sj, quality=_quality(sj, c["quality"].hausdorff_rel))
+
     if not slides.any():
-        return _raise_mean(c, floor, slides, X, F, projector)
+        return unmoved_surface()
     T = quads_to_triangles(c["Q"]).astype(np.int64)
     samples = surface_samples(X, F, _fit_spacing(c))[0]
 
@@ -682,12 +687,12 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     for _ in range(MEAN_SLIDE_ATTEMPTS):
         for near in tree.query_ball_point(samples[far], d[far] + MEAN_SLIDE_FREEZE * edge):
             slides[boundary[near]] = False
-        polished = _raise_mean(c, floor, slides, X, F, projector)
-        d = distances(polished["P"])
+        P, sj = _raise_mean(c, floor, slides, projector)
+        d = distances(P)
         if d.max() <= allowed:
-            return polished
+            return dict(c, P=P, sj=sj, quality=_quality(sj, hausdorff_rel(P, T, X, F)))
         far = d > allowed
-    return _raise_mean(c, floor, np.zeros(len(c["P"]), dtype=bool), X, F, projector)
+    return unmoved_surface()
 
 
 #: runs of the mean polish with sliding surface points at most (:func:`_mean_polish`)
@@ -702,9 +707,9 @@ MEAN_SLIDE_FREEZE = 1.0
 MEAN_SLIDE_NEAR = 0.8
 
 
-def _raise_mean(candidate, floor, slides, X, F, projector):
-    """``candidate`` after one mean-SJ search: interior points free, the ``slides`` points in the input
-    surface, the other surface points fixed."""
+def _raise_mean(candidate, floor, slides, projector):
+    """(P, sj) of ``candidate`` after one mean-SJ search: interior points free, the ``slides`` points in
+    the input surface, the other surface points fixed."""
     c = candidate
     nP = len(c["P"])
     mobility = np.where(c["on_surface"], opt.FIXED, opt.FREE).astype(np.int8)
@@ -721,8 +726,7 @@ def _raise_mean(candidate, floor, slides, X, F, projector):
         return projector.project(Z, onto[ids]) if sliding else Z
 
     P, sj, _ = opt.raise_mean_jacobian(c["P"], c["H"], c["sj"], mobility, directions, land, floor=floor)
-    haus = hausdorff_rel(P, quads_to_triangles(c["Q"]), X, F) if sliding else c["quality"].hausdorff_rel
-    return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+    return P, sj
 
 
 def _quality(sj, haus):

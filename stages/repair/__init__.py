@@ -190,9 +190,10 @@ def repair(
             flipped = (qp.n_flipped, qp.n_flipped, flipped_per_axis(Ys, surf.F, L, qp.P).sum(axis=1).tolist())
     if enabled and opt.unturn and report.turning_points:
         _loop.unturn(Ys, surf.F, surf.TT, opt, out)  # on the labels kept: see its docstring
-        report = check_labeling(Ys, surf.F, out.L)
-        q = quick_polycube(Ys, surf.F, out.L)
-        flipped = (q.n_flipped, flipped[1], flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist())
+        if out.turning_point_edits:  # else the labels, their report and fast polycube are as they were
+            report = check_labeling(Ys, surf.F, out.L)
+            q = quick_polycube(Ys, surf.F, out.L)
+            flipped = (q.n_flipped, flipped[1], flipped_per_axis(Ys, surf.F, out.L, q.P).sum(axis=1).tolist())
     result = _in_caller_order(_result(out, L, report, flipped, enabled, reverted), order)
     if strict.ON:
         _check_result(result, len(F))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import labels
+from ..mesh.adjacency import grow_vertices
 from ..mesh.labeling_graph import labeling_graph
 from ..mesh.simplices import face_normals
 from ..mesh.validity import invalidity, labeling_report
@@ -74,7 +75,7 @@ def _first_accepted(V, F, L, TT, N, g, v, b, n_turning, base, accept, max_rings,
     near[v] = True
     charts = g.boundary_charts[b]
     for _ in range(max_rings):
-        near[F[near[F].any(axis=1)].ravel()] = True  # one more vertex ring
+        near = grow_vertices(F, near, 1)
         inside = near[F].all(axis=1)
         cands = []
         for src, dst in ((charts[0], charts[1]), (charts[1], charts[0])):
