@@ -79,11 +79,22 @@ def independent_sets(incidence, ids, *, seed: int = 0):
     sets = []
     while remaining.any():
         live = np.where(remaining, priority, 0.0)
-        neighbour_max = conflict.multiply(live[None, :]).max(axis=1).toarray().ravel()
+        neighbour_max = _row_max(conflict, live)
         chosen = remaining & (live > neighbour_max)
         sets.append(np.flatnonzero(chosen))
         remaining &= ~chosen
     return sets
+
+
+def _row_max(C, values):
+    """Per row of the CSR pattern C, the largest of ``values`` (>= 0) at its columns; 0 for an empty row.
+    (One reduceat over the stored entries: scipy's ``multiply(...).max(axis=1)`` converts to COO and back
+    on every call, a tenth of the kitten's postprocess time in Luby rounds.)"""
+    out = np.zeros(C.shape[0])
+    nonempty = np.flatnonzero(np.diff(C.indptr) > 0)
+    if len(nonempty):
+        out[nonempty] = np.maximum.reduceat(values[C.indices], C.indptr[nonempty])
+    return out
 
 
 def raise_mean_jacobian(P, H, sj, mobility, directions, project, *, floor: float, sweeps: int = 40,
