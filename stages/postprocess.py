@@ -59,7 +59,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 37
+VERSION = 38
 
 
 @dataclass(frozen=True)
@@ -342,13 +342,16 @@ def postprocess(
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
     fit_floor = 0.0
+    # one sampling of the input for the fit, the mean polish's distance guard and the reported figures,
+    # so that the polish keeps the distance it is measured by
+    samples = surface_samples(X, F, _fit_spacing(best)) if len(best["Q"]) else None
     if project and fit_hausdorff > 0 and fit_sweeps > 0 and len(best["Q"]):
-        best, fit_floor = _fit(best, X, F, projector, fit_hausdorff, fit_min_sj, fit_sweeps)
+        best, fit_floor = _fit(best, X, F, projector, fit_hausdorff, fit_min_sj, fit_sweeps, samples)
     if optimize and mean_polish and len(best["H"]):
-        best = _mean_polish(best, mean_polish_floor, X, F, projector, fit_hausdorff, slide=project)
+        best = _mean_polish(best, mean_polish_floor, X, F, projector, fit_hausdorff, samples, slide=project)
     q = best["quality"]
     if len(best["Q"]):
-        haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, _fit_spacing(best))
+        haus, p99 = sampled_surface_fit(best["P"], quads_to_triangles(best["Q"]), X, F, None, samples=samples)
         q = replace(q, hausdorff_rel=haus, distance_p99_rel=p99, hausdorff_vertices_rel=q.hausdorff_rel)
     if q.inverted and not allow_inverted:
         raise StageFailedError(
@@ -433,8 +436,10 @@ def _padding_jobs(P, H, padding, offset, cos_feat, options, untangle_unpadded):
     return jobs
 
 
-#: spacing of the input-surface samples for the kept mesh's fit (hausdorff_rel, distance_p99_rel), over
-#: the hex boundary's mean edge length
+#: spacing of the input-surface samples for the kept mesh's fit, its mean polish and its figures
+#: (hausdorff_rel, distance_p99_rel), over the hex boundary's mean edge length before the fit (one
+#: sampling for the three: until 2026-12-24 each took the edge length of the mesh it measured, and the
+#: polish could keep a distance that the figures then found a little larger)
 FIT_SAMPLE_SPACING = 0.25
 
 
@@ -606,7 +611,7 @@ def _fit_spacing(candidate):
     return FIT_SAMPLE_SPACING * mean_edge_length(candidate["P"], candidate["Q"])
 
 
-def _fit(candidate, X, F, projector, goal, lowest, sweeps):
+def _fit(candidate, X, F, projector, goal, lowest, sweeps, samples):
     """(candidate, floor): ``candidate`` with its boundary fitted to the input
     (:func:`stages.mesh.boundary_fit.fit_boundary`) when its Hausdorff distance is above ``goal``.
 
@@ -617,10 +622,8 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
     floor 0: the candidate as it was.
     """
     c = candidate
-    spacing = _fit_spacing(c)
     T = quads_to_triangles(c["Q"])
-    samples = surface_samples(X, F, spacing)
-    start = sampled_surface_fit(c["P"], T, X, F, spacing, samples=samples)[0]
+    start = sampled_surface_fit(c["P"], T, X, F, None, samples=samples)[0]
     if start <= goal:
         return c, 0.0
     movable = c["on_surface"] & (c["kind"] == 0)
@@ -633,7 +636,7 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
     for floor in floors:
         P, sj, _ = fit_boundary(P, c["H"], c["Q"], sj, movable, projector, samples[0], floor=floor,
                                 above=above, sweeps=sweeps)
-        haus = sampled_surface_fit(P, T, X, F, spacing, samples=samples)[0]
+        haus = sampled_surface_fit(P, T, X, F, None, samples=samples)[0]
         if kept is None or haus <= goal:
             kept = (P, sj, haus, floor)
         if haus <= goal:
@@ -644,7 +647,7 @@ def _fit(candidate, X, F, projector, goal, lowest, sweeps):
     return dict(c, P=P, sj=sj, quality=_quality(sj, hausdorff_rel(P, T, X, F))), floor
 
 
-def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
+def _mean_polish(candidate, floor, X, F, projector, limit, samples, *, slide=True):
     """The finished ``candidate`` with its points moved to raise the mean SJ of their hexes, no hex going
     below ``floor`` or the candidate's minimum (:func:`stages.mesh.hex_optimize.raise_mean_jacobian`).
 
@@ -673,7 +676,7 @@ def _mean_polish(candidate, floor, X, F, projector, limit, *, slide=True):
     if not slides.any():
         return unmoved_surface()
     T = quads_to_triangles(c["Q"]).astype(np.int64)
-    samples = surface_samples(X, F, _fit_spacing(c))[0]
+    samples = samples[0]
 
     def distances(P):
         return np.sqrt(igl.point_mesh_squared_distance(samples, P, T)[0])
