@@ -676,10 +676,10 @@ def _mean_polish(candidate, floor, X, F, projector, limit, samples, *, slide=Tru
     if not slides.any():
         return unmoved_surface()
     T = quads_to_triangles(c["Q"]).astype(np.int64)
-    samples = samples[0]
+    points = samples[0]
 
     def distances(P):
-        return np.sqrt(igl.point_mesh_squared_distance(samples, P, T)[0])
+        return np.sqrt(igl.point_mesh_squared_distance(points, P, T)[0])
 
     d = distances(c["P"])
     allowed = max(limit * surface_diagonal(X, F), float(d.max()))
@@ -688,7 +688,7 @@ def _mean_polish(candidate, floor, X, F, projector, limit, samples, *, slide=Tru
     edge = mean_edge_length(c["P"], c["Q"])
     far = d > MEAN_SLIDE_NEAR * allowed
     for _ in range(MEAN_SLIDE_ATTEMPTS):
-        for near in tree.query_ball_point(samples[far], d[far] + MEAN_SLIDE_FREEZE * edge):
+        for near in tree.query_ball_point(points[far], d[far] + MEAN_SLIDE_FREEZE * edge):
             slides[boundary[near]] = False
         P, sj = _raise_mean(c, floor, slides, projector)
         d = distances(P)

@@ -42,7 +42,6 @@ def test_independent_sets_partition_the_points_and_share_no_hex():
     assert len(sets) <= 27  # a structured grid needs 8; greedy rounds stay well below the worst case
 
 
-
 def test_the_row_maximum_matches_scipy_with_empty_rows():
     rng = np.random.default_rng(3)
     C = sp.random(300, 300, density=0.004, random_state=3, format="csr")
@@ -53,6 +52,7 @@ def test_the_row_maximum_matches_scipy_with_empty_rows():
     expected = C.multiply(values[None, :]).max(axis=1).toarray().ravel()
     assert np.array_equal(opt._row_max(C, values), expected)
     assert np.array_equal(opt._row_max(sp.csr_matrix((4, 4)), np.ones(4)), np.zeros(4))
+
 
 def test_perturbed_interior_points_are_moved_back_to_good_hexes():
     P, H = grid(4)
