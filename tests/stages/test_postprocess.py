@@ -497,8 +497,9 @@ def test_the_mean_polish_raises_the_mean_and_keeps_the_surface_on_the_input(curv
         Q, _ = hexmesh.boundary_quads(after.H)
         b = np.unique(Q)
         moved = b[np.linalg.norm(after.P[b] - before.P[b], axis=1) > 1e-12]
-        if padding == "on":  # measured: mean 0.9224 -> 0.9281 (0.9276 with the surface fixed; unpadded,
-            assert qa.mean_scaled_jacobian > qb.mean_scaled_jacobian + 0.005  # no move gains)
+        # measured padded: mean 0.9224 -> 0.9281 (0.9276 with the surface fixed); unpadded no move gains
+        if padding == "on":
+            assert qa.mean_scaled_jacobian > qb.mean_scaled_jacobian + 0.005
             assert len(moved) > 0  # surface points slid ...
         d = np.sqrt(igl.point_mesh_squared_distance(after.P[moved], X, F.astype(np.int64))[0])
         assert d.max(initial=0.0) < 1e-9  # ... in the input surface
