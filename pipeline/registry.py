@@ -80,8 +80,8 @@ ALL_STAGES = (
 #: (``[pipeline] fallback = "grid"``); its outputs P, H replace mapback's as the postprocess inputs
 FALLBACK = Stage("gridmesh", "stages.gridmesh", "gridmesh",
                  {"X": "tetrahedralize.X", "T": "tetrahedralize.T", "F": "tetrahedralize.F"},
-                 {"size": POS, "target_count": (0, None), "min_count": (0, None), "depth": (-1.0, 1.0),
-                  "layer": (0.0, 1.0), "max_cells": (1, None)})
+                 {"size": POS, "target_count": (0, None), "min_count": (0, None), "count_factor": (0.1, 100.0),
+                  "depth": (-1.0, 1.0), "layer": (0.0, 1.0), "max_cells": (1, None)})
 FALLBACK_REPLACES = ("polycube", "voxelize", "mapback")
 
 #: stages after the replaced ones whose failure on the polycube route's mesh hands over to the grid mesher

@@ -25,7 +25,7 @@ from .mesh.hex_quality import HEX_CORNERS, scaled_jacobian
 from .mesh.hexmesh import boundary_quads, point_normals
 from .mesh.simplices import face_normals, mean_edge_length, tet_volumes
 
-VERSION = 6
+VERSION = 7
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,9 @@ class GridResult:
     metrics: GridMetrics
 
 
-def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: int = 0, depth: float = 0.0,
-             layer: float = 0.3, fill_cells: bool = True, max_cells: int = 20_000_000) -> GridResult:
+def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: int = 0,
+             count_factor: float = 2.0, depth: float = 0.0, layer: float = 0.3, fill_cells: bool = True,
+             max_cells: int = 20_000_000) -> GridResult:
     """All-hex mesh of the volume bounded by F from a regular grid plus one padding layer.
 
     Parameters
@@ -69,6 +70,13 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         sets none of the three); 0: the edge length. Counted with the padding, as until 2026-12-23, the
         same count gave a grid mesh half the cells of a polycube mesh, nine tenths of its hexes in the
         padding layer and the layer under it, and a mean SJ of 0.87-0.88 (see the README).
+    count_factor : float
+        With neither ``size`` nor ``target_count``, the grid has this many times the cells of the
+        size that the mean edge length and ``min_count`` give (h divided by its cube root): a grid mesh
+        puts 35-50 % of its hexes in the padding layer, where a polycube mesh of the same cells puts
+        a quarter, and needs about twice the cells for the same mean SJ (the five bench models whose
+        grid meshes stayed at means of 0.87-0.89 with the polycube's count reach 0.89-0.92 with twice
+        it, and their minima rise; see the README). 1: the polycube's count.
     depth : float
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float
@@ -105,6 +113,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         h = mean_edge_length(X, F)
         if min_count > 0:
             h = min(h, (tet_volumes(X, T).sum() / min_count) ** (1.0 / 3.0))
+        h /= count_factor ** (1.0 / 3.0)
     lo, hi = X[F].reshape(-1, 3).min(axis=0), X[F].reshape(-1, 3).max(axis=0)
     n = np.ceil((hi - lo) / h).astype(np.int64) + 1
     if np.prod(n) > max_cells:

@@ -126,16 +126,19 @@ def test_sphere_through_postprocess_is_a_good_mesh():
 def test_default_size_is_the_mean_edge_and_target_count_sets_it():
     V, F = shapes.sphere(edge=0.2)
     X, T = fan_tets(V, F)
-    a = gm.gridmesh(X, T, F)
+    a = gm.gridmesh(X, T, F, count_factor=1.0)
     assert abs(a.metrics.size - 0.2) < 0.05
+    doubled = gm.gridmesh(X, T, F)  # the default count_factor: twice the cells
+    assert doubled.metrics.size == pytest.approx(a.metrics.size / 2.0 ** (1 / 3))
+    assert 1.6 < doubled.metrics.n_cells / a.metrics.n_cells < 2.4
     for count in (500, 3000):  # the count holds the padding layer's hexes too
         b = gm.gridmesh(X, T, F, target_count=count)
         assert abs(b.metrics.n_hex - count) < 0.2 * count, (count, b.metrics.n_hex)
         assert b.metrics.n_padding > 0.3 * b.metrics.n_hex  # a sphere this coarse is mostly its boundary
-    floor = gm.gridmesh(X, T, F, min_count=1500)  # the default size gives fewer: the minimum decides
+    floor = gm.gridmesh(X, T, F, min_count=1500, count_factor=1.0)  # the mean edge gives fewer cells
     assert floor.metrics.size < a.metrics.size
     assert abs(floor.metrics.n_cells - 1500) < 0.2 * 1500  # cells: the padding layer comes on top
-    assert gm.gridmesh(X, T, F, min_count=10).metrics.size == a.metrics.size
+    assert gm.gridmesh(X, T, F, min_count=10, count_factor=1.0).metrics.size == a.metrics.size
 
 
 def test_the_cell_size_for_a_count_solves_cells_plus_padding():
