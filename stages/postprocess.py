@@ -135,7 +135,7 @@ def postprocess(
     relax_sweeps: int = 10,
     capture: bool = False,
     project: bool = True,
-    feature_angle_deg: float = 35.0,
+    feature_angle_deg: float = 45.0,
     allow_inverted: bool = False,
 ) -> PostprocessResult:
     """Pad, untangle and smooth a hex mesh, projecting its boundary onto the input surface.
@@ -289,6 +289,10 @@ def postprocess(
         Let boundary points slide on the input surface (else they stay fixed).
     feature_angle_deg : float
         Dihedral angle above which an edge is a sharp feature (of the input and of the hex boundary).
+        35 until 2026-12-24: the facets of a coarsely tessellated cylinder meet at 36-42° (hexme_i01o_m1,
+        160 such edges beside its 90° ones), and feature curves there held the hex points that the
+        boundary fit would slide to where the input bulges out of a quad (i01o: Hausdorff 1.04 % ->
+        0.84 %); see the README for the bench.
     allow_inverted : bool
         Return a mesh that still has inverted hexes (for inspection) instead of failing.
 
