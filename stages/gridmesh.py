@@ -74,7 +74,7 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         With neither ``size`` nor ``target_count``, the grid has this many times the cells of the
         size that the mean edge length and ``min_count`` give (h divided by its cube root): a grid mesh
         puts 35-50 % of its hexes in the padding layer, where a polycube mesh of the same cells puts
-        a quarter, and needs about twice the cells for the same mean SJ (the five bench models whose
+        21-35 %, and needs about twice the cells for the same mean SJ (the five bench models whose
         grid meshes stayed at means of 0.87-0.89 with the polycube's count reach 0.89-0.92 with twice
         it, and their minima rise; see the README). 1: the polycube's count.
     depth : float

@@ -1,7 +1,10 @@
 """Tests of stages/postprocess.py and stages/mesh/hexmesh.py: padding, monotone smoothing, projection, quality."""
+import inspect
+
 import numpy as np
 import igl
 import pytest
+import trimesh
 
 from stages.fold_release import relax_slid_surface, release_boundary_folds
 from stages.mapback import mapback
@@ -11,7 +14,8 @@ from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
 from stages.mesh.untangle import hex_reference_edge
-from stages.postprocess import MIN_SJ_TIE, HexQuality, better, closer_to_targets, postprocess, target_score
+from stages.postprocess import (MIN_SJ_TIE, HexQuality, _input_feature_edges, better, closer_to_targets, postprocess,
+                                target_score)
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
 from test_mapback import ballish
@@ -303,7 +307,7 @@ def test_the_slid_surface_relaxes_on_the_input_and_off_its_features(box):
     P[edge_point, 0] += 0.2 * h
     moved = np.zeros(len(P), dtype=bool)
     moved[[v, edge_point]] = True
-    projector = SurfaceProjector(X, F, pp._input_feature_edges(X, F, np.cos(np.radians(35.0))))
+    projector = SurfaceProjector(X, F, _input_feature_edges(X, F, np.cos(np.radians(35.0))))
     R = relax_slid_surface(P, m.H, moved, projector)
     assert np.linalg.norm(R[v] - m.P[v]) < 0.25 * np.linalg.norm(P[v] - m.P[v])
     assert abs(R[v, 2] - P[v, 2]) < 1e-9 and np.array_equal(R[edge_point], P[edge_point])
@@ -452,8 +456,9 @@ def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_
                      "--set", "tetrahedralize.backend=tetgen", "--set", "voxelize.target_count=1500"]) == 0
     raw = np.load(out / "07_mapback" / "result.npz")
     surface = io.load_input(path)
-    # the second search alone: the polish releases the feature points of hexes below 0.5 too (kept: 0.511)
-    kw = dict(polish_target=0.0)
+    # the second search alone: the polish releases the feature points of hexes below 0.5 too (kept: 0.511);
+    # the rims are features at 35° (at the default 45° they are none, and the kept mesh is at 0.506)
+    kw = dict(polish_target=0.0, feature_angle_deg=35.0)
     kept = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.0, **kw).metrics.hex
     freed = postprocess(raw["P"], raw["H"], surface.V, surface.F, release_features_below=0.2, **kw).metrics.hex
     assert kept.min_scaled_jacobian < 0.1 and freed.min_scaled_jacobian > 0.3
@@ -468,7 +473,7 @@ def test_the_ends_of_a_feature_chain_are_surface_points_not_corners(box):
     m, X, F = box
     Q, _ = hexmesh.boundary_quads(m.H)
     cos = np.cos(np.radians(35.0))
-    E = pp._input_feature_edges(X, F, cos)
+    E = _input_feature_edges(X, F, cos)
     lo, hi = X[np.unique(F)].min(axis=0), X[np.unique(F)].max(axis=0)
     # the input's sharp edges along half of one box edge (y and z at their minimum, x up to the middle)
     ends = X[E]
@@ -520,3 +525,13 @@ def test_the_mean_polish_keeps_the_surface_without_projection_or_room(curved):
     polished = postprocess(m.P, m.H, X, F, padding="on", fit_hausdorff=goal)
     assert polished.metrics.hex.hausdorff_rel <= kept.metrics.hex.hausdorff_rel + 1e-12
     assert polished.metrics.hex.mean_scaled_jacobian >= kept.metrics.hex.mean_scaled_jacobian
+
+
+def test_the_creases_of_a_coarse_cylinder_are_no_features_by_default():
+    # nine sides: neighbouring facets meet at 40°, the caps at 90°
+    c = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=9)
+    X, F = np.asarray(c.vertices), np.asarray(c.faces)
+    angle = inspect.signature(postprocess).parameters["feature_angle_deg"].default
+    E = _input_feature_edges(X, F, np.cos(np.radians(angle)))
+    assert len(E) == 18 and np.all(np.abs(X[E][:, :, 2]) == 1.0)  # the two rims only
+    assert len(_input_feature_edges(X, F, np.cos(np.radians(35.0)))) == 27  # and the sides at 35°
