@@ -295,7 +295,6 @@ def test_the_slid_surface_relaxes_on_the_input_and_off_its_features(box):
     way, in the top plane; a moved point on a box edge (a feature), the interior and the boundary away
     from the moved points stay where they are."""
     from stages.mesh.projection import SurfaceProjector
-    import stages.postprocess as pp
 
     m, X, F = box
     h = hex_reference_edge(m.P, m.H)
