@@ -49,7 +49,7 @@ class GridResult:
 
 
 def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: int = 0,
-             count_factor: float = 4.0, depth: float = 0.0, layer: float = 0.3, fill_cells: bool = True,
+             count_factor: float = 3.0, depth: float = 0.0, layer: float = 0.3, fill_cells: bool = True,
              max_cells: int = 20_000_000) -> GridResult:
     """All-hex mesh of the volume bounded by F from a regular grid plus one padding layer.
 
@@ -76,12 +76,13 @@ def gridmesh(X, T, F, *, size: float = 0.0, target_count: int = 0, min_count: in
         puts 35-50 % of its hexes in the padding layer, where a polycube mesh of the same cells puts
         21-35 %, and the grid's staircase rounds the sharp features that no grid plane follows by up to
         about 0.8 h. With the polycube's count (1), five bench models stayed at means of 0.87-0.89;
-        with twice it (2, until 2026-12-24) hexme_i05o_m5 still had 0.894 and hexme_i04o_m4 a Hausdorff
-        distance of 1.54 %; with four times it every grid mesh of the bench meets min SJ >= 0.3, mean
-        >= 0.9 and Hausdorff <= 1 % (the grid route on the bench's tets: i05o 0.500 / 0.894 / 0.98 % ->
-        0.475 / 0.908 / 0.95 %, i04o 0.394 / 0.905 / 1.54 % -> 0.323 / 0.923 / 0.98 %, three times the
-        cells still 1.50 %; see the README), for 1.6-2 x the hexes of the grid mesh with twice the cells.
-        1: the polycube's count.
+        with twice it (2, until 2026-12-24) hexme_i05o_m5 still had 0.894. The grid route on the
+        bench's tets, twice -> three -> four times (min / mean SJ / Hausdorff): i05o 0.500 / 0.894 /
+        0.98 % -> 0.500 / 0.905 / 0.97 % -> 0.475 / 0.908 / 0.95 %, hexme_i04o_m4 0.394 / 0.905 / 1.54 %
+        -> 0.502 / 0.915 / 1.50 % -> 0.323 / 0.923 / 0.98 %; four times meets every target on every
+        grid mesh of the bench but hexme_n10o's, where three hexes stay inverted after 631 s of
+        postprocess and the fallback's finer grid then runs for more than 15 minutes, so three (see the
+        README). 1: the polycube's count.
     depth : float
         A cell is kept when its centre is at least ``depth`` x h inside the surface (0: inside).
     layer : float

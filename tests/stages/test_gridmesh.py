@@ -128,9 +128,9 @@ def test_default_size_is_the_mean_edge_and_target_count_sets_it():
     X, T = fan_tets(V, F)
     a = gm.gridmesh(X, T, F, count_factor=1.0)
     assert abs(a.metrics.size - 0.2) < 0.05
-    finer = gm.gridmesh(X, T, F)  # the default count_factor: four times the cells
-    assert finer.metrics.size == pytest.approx(a.metrics.size / 4.0 ** (1 / 3))
-    assert 3.2 < finer.metrics.n_cells / a.metrics.n_cells < 4.8
+    finer = gm.gridmesh(X, T, F)  # the default count_factor: three times the cells
+    assert finer.metrics.size == pytest.approx(a.metrics.size / 3.0 ** (1 / 3))
+    assert 2.4 < finer.metrics.n_cells / a.metrics.n_cells < 3.6
     for count in (500, 3000):  # the count holds the padding layer's hexes too
         b = gm.gridmesh(X, T, F, target_count=count)
         assert abs(b.metrics.n_hex - count) < 0.2 * count, (count, b.metrics.n_hex)
