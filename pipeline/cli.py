@@ -148,7 +148,8 @@ def _cmd_cache(args) -> int:
     removed = 0
     for i, name in enumerate(names[start:], start=start):
         main = out / f"{i:02d}_{name}"
-        for folder in (main, reports.runner_up_folder(main)):  # the runner-up mesh goes too
+        # the runner-up mesh and the other grid mesh go too
+        for folder in (main, reports.runner_up_folder(main), reports.other_grid_folder(main)):
             if folder.is_dir():
                 shutil.rmtree(folder)
                 removed += 1
@@ -159,9 +160,11 @@ def _cmd_cache(args) -> int:
         (out / TET_REFINEMENT_FILE).unlink(missing_ok=True)  # the finer tet parameters go with the tets
     last = registry.FALLBACK_REPLACES[-1]  # the grid fallback's folder goes with the stages it replaces
     fallback = out / f"{names.index(last) if last in names else 0:02d}_{registry.FALLBACK.name}"
-    if last in names and fallback.is_dir() and start <= names.index(last):
-        shutil.rmtree(fallback)
-        removed += 1
+    if last in names and start <= names.index(last):
+        for folder in (fallback, reports.other_grid_folder(fallback)):
+            if folder.is_dir():
+                shutil.rmtree(folder)
+                removed += 1
     print(f"removed {removed} cached stage folder(s) from {out}")
     return EXIT_OK
 
@@ -241,6 +244,26 @@ class _ProgressHooks:
             self.console.print(f"Kept the {info['contest.kept']} mesh; the {other} mesh (min SJ "
                                f"{info.get('contest.runner_up.hex.min_scaled_jacobian', float('nan')):.3f}) is in "
                                f"{info['contest.runner_up_folder']}.")
+
+    def finer_grid(self, info):
+        if self.quiet:
+            return
+        if "finer_grid.kept" not in info:
+            from . import registry
+
+            self.console.print(f"[yellow]The grid mesh's {info['finer_grid.reason']}[/yellow]; meshing again with "
+                               f"cells {registry.GRID_DISTANCE_REFINEMENT:.2f} x as large "
+                               "(pipeline.grid_distance_refinements = 0 turns this off).")
+        elif "finer_grid.error" in info:
+            from rich.markup import escape
+
+            self.console.print(f"The finer grid route failed ({escape(_shorten(info['finer_grid.error']))}); "
+                               "keeping the coarser grid mesh.")
+        else:
+            other = "coarser" if info["finer_grid.kept"] == "finer" else "finer"
+            self.console.print(f"Kept the {info['finer_grid.kept']} grid mesh; the {other} one (Hausdorff "
+                               f"{100 * info.get('finer_grid.other.hex.hausdorff_rel', float('nan')):.2f} %) is in "
+                               f"{info['finer_grid.other_folder']}.")
 
     def alongside(self, n_inverted):
         if not self.quiet:

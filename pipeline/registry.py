@@ -100,6 +100,10 @@ RAW_INVERTED = "mapback.n_inverted"
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6
 
+#: cell size of the finer grid mesh made when the grid mesh misses the distance target only (4/3 x the
+#: cells; ``pipeline.grid_distance_refinements``), relative to its own
+GRID_DISTANCE_REFINEMENT = 0.75 ** (1.0 / 3.0)
+
 #: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
 REFINED_PARAMS = ("size", "target_count")
 
@@ -108,10 +112,11 @@ REFINED_PARAMS = ("size", "target_count")
 SIZE_PARAMS = REFINED_PARAMS + ("min_count",)
 
 
-def refine_fallback(params: dict, metrics: dict) -> dict:
-    """Parameters of :data:`FALLBACK` for a finer mesh than the one whose ``metrics`` are given (a stage
-    after it failed on that mesh: parts thinner than a cell fold there)."""
-    return dict(params, size=GRID_REFINEMENT * float(metrics["gridmesh.size"]), target_count=0)
+def refine_fallback(params: dict, metrics: dict, factor: float = GRID_REFINEMENT) -> dict:
+    """Parameters of :data:`FALLBACK` for a mesh with cells ``factor`` x as large as the one whose
+    ``metrics`` are given (a stage after it failed on that mesh: parts thinner than a cell fold there;
+    or, :data:`GRID_DISTANCE_REFINEMENT`, its staircase rounds the input's features too far)."""
+    return dict(params, size=factor * float(metrics["gridmesh.size"]), target_count=0)
 
 
 #: tet edge length of a refined tet mesh, relative to the one the polycube route failed on, at most

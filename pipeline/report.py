@@ -86,7 +86,10 @@ def write_report(out, *, stages=None, rows=None) -> Path:
         stale = {name for name, _ in found if name not in expected}
         found_live = [(n, f) for n, f in found if n not in stale]
     contest = reports.read_contest(out) if not missing else {}
+    finer = reports.read_finer_grid(out) if not missing else {}
     runner_up = _runner_up_stages(contest, stale)
+    # the other grid mesh of a distance refinement (the coarser or the finer one) is this run's too
+    runner_up |= {n for n in stale if finer and n.endswith(reports.OTHER_GRID)}
     stale -= runner_up
     summary = {}
     for _, folder in found_live:
@@ -96,7 +99,7 @@ def write_report(out, *, stages=None, rows=None) -> Path:
     status = {r.name: r.status for r in rows} if rows is not None else {}
     status.update({name: "runner-up" for name in runner_up})
     page = _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back, contest,
-                 [(n, f) for n, f in found if n in runner_up])
+                 [(n, f) for n, f in found if n in runner_up], finer)
     path = out / REPORT
     write_text(path, page)
     return path
@@ -308,7 +311,7 @@ def _metrics_tables(found):
 
 
 def _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back=None,
-          contest=None, runner_up=()):
+          contest=None, runner_up=(), finer=None):
     model = _model_name(out, found)
     cls, title, text = _outcome(expected, missing, failure)
     if contest:
@@ -337,6 +340,14 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
 
             text += (f" The grid was refined {int(fell_back['fallback.grid_refinements'])} time(s) (cells "
                      f"{registry.GRID_REFINEMENT} x as large) after {_e(fell_back.get('fallback.refined_after', ''))}")
+    if finer:
+        text += (f"<br>The grid mesh's {_e(finer.get('finer_grid.reason', ''))}, so the grid route ran again with "
+                 f"finer cells; the {_e(finer['finer_grid.kept'])} grid mesh is kept")
+        if "finer_grid.error" in finer:
+            text += f" (the finer one failed: <code>{_e(finer['finer_grid.error'])}</code>)."
+        else:
+            text += (f", the other one is in <code>{_e(finer.get('finer_grid.other_folder', ''))}</code> "
+                     "(<code>pipeline.grid_distance_refinements = 0</code> keeps the first grid mesh).")
     refined = reports.read_tet_refinement(out)
     if refined:
         text += (f"<br>The tet mesh was refined {int(refined['pipeline.tet_refinements'])} time(s) (edges "

@@ -62,9 +62,20 @@ def runner_up_folder(folder) -> Path:
     return Path(folder).with_name(Path(folder).name + RUNNER_UP)
 
 
+#: suffix of the folders that keep the other one of two grid meshes of different cell sizes, made when the
+#: grid mesh missed the distance target only (``pipeline.grid_distance_refinements``): its gridmesh and
+#: its postprocess folder (``07_gridmesh_other_grid``, ``08_postprocess_other_grid``)
+OTHER_GRID = "_other_grid"
+
+
+def other_grid_folder(folder) -> Path:
+    """The :data:`OTHER_GRID` twin of a stage folder."""
+    return Path(folder).with_name(Path(folder).name + OTHER_GRID)
+
+
 def main_folder(folder) -> Path:
-    """The stage folder of a folder or of its :data:`RUNNER_UP` twin."""
-    return Path(folder).with_name(Path(folder).name.removesuffix(RUNNER_UP))
+    """The stage folder of a folder or of its :data:`RUNNER_UP` or :data:`OTHER_GRID` twin."""
+    return Path(folder).with_name(Path(folder).name.removesuffix(RUNNER_UP).removesuffix(OTHER_GRID))
 
 
 def read_contest(out) -> dict:
@@ -72,6 +83,13 @@ def read_contest(out) -> dict:
     compared with the grid mesh (``contest.kept``, ``contest.reason``, ``contest.runner_up.<metric>``,
     ``contest.runner_up_folder``, or ``contest.grid_error`` when the grid route failed)."""
     return _summary_entries(out, "contest.kept", "contest.")
+
+
+def read_finer_grid(out) -> dict:
+    """The ``finer_grid.*`` entries of a run folder's ``summary.json``: empty unless its grid mesh was made
+    again finer for the distance target (``finer_grid.kept`` "finer" or "coarser", ``finer_grid.reason``,
+    ``finer_grid.other_folder``, ``finer_grid.other.<metric>``, or ``finer_grid.error``)."""
+    return _summary_entries(out, "finer_grid.kept", "finer_grid.")
 
 
 def read_tet_refinement(out) -> dict:

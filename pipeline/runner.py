@@ -109,6 +109,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
     inverted hexes, the grid route runs alongside its postprocess in a child process
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
+    When the run's mesh is a grid mesh that misses the distance target only, the grid route runs again
+    with finer cells (``config["pipeline"]["grid_distance_refinements"]``) and the mesh nearer the targets
+    is kept, the other one in the :data:`reports.OTHER_GRID` twins; ``hooks.finer_grid(info)`` is told.
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
@@ -240,6 +243,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     refinements_left = config["pipeline"]["grid_refinements"]
     contest = None  # the polycube mesh's row while the grid route runs to be compared with it
     contest_info: dict = {}  # the summary's contest.* entries
+    distance_refinements_left = config["pipeline"]["grid_distance_refinements"]
+    coarser = None  # (gridmesh row, its parameters, postprocess row, rows before) while a finer grid mesh is made
+    finer_info: dict = {}  # the summary's finer_grid.* entries
 
     def wants_contest(stage_name, row) -> bool:
         """Whether the polycube mesh of ``row`` (a :data:`registry.FALLBACK_AFTER` stage that meets the
@@ -289,6 +295,62 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         getattr(hooks, "contest", lambda *_: None)(contest_info)
         hooks.end(kept)
 
+    def finer_grid_chain():
+        """The grid route's chain with :data:`registry.GRID_DISTANCE_REFINEMENT` x the cell size, when the
+        run's mesh, just filed, is a grid mesh that misses the distance target only and
+        ``pipeline.grid_distance_refinements`` allows it (the coarser mesh is held aside); else None."""
+        nonlocal config, coarser, distance_refinements_left
+        kept = rows[-1]
+        reason = _distance_miss(kept.metrics, config["pipeline"])
+        if (fallback is None or coarser is not None or distance_refinements_left <= 0 or not reason
+                or kept.name not in registry.FALLBACK_AFTER or registry.FALLBACK.name not in runnable):
+            return None
+        distance_refinements_left -= 1
+        grid = next(r for r in reversed(rows) if r.name == registry.FALLBACK.name)
+        coarser = (grid, config[registry.FALLBACK.name], kept, len(rows))
+        finer = registry.refine_fallback(config[registry.FALLBACK.name], grid.metrics,
+                                         factor=registry.GRID_DISTANCE_REFINEMENT)
+        config = {**config, registry.FALLBACK.name: finer}
+        finer_info["finer_grid.reason"] = reason
+        getattr(hooks, "finer_grid", lambda *_: None)(finer_info)  # optional hook
+        chain = list(registry.with_fallback(tuple(chosen)))
+        return chain[[s.name for s in chain].index(registry.FALLBACK.name):]
+
+    def settle_finer(row, error=None):
+        """Keep the nearer to the targets of the coarser grid mesh (``coarser``) and the finer one (``row``,
+        filed; None when the finer grid route failed with ``error``) in the gridmesh and postprocess
+        folders, the other one in their :data:`reports.OTHER_GRID` twins."""
+        nonlocal config
+        coarse_grid, coarse_params, coarse, start = coarser
+        finer_rows = rows[start:]
+        fine_grid = next((r for r in finer_rows if r.name == registry.FALLBACK.name), None)
+        finer_wins = row is not None and closer_to_targets(_quality(row.metrics), _quality(coarse.metrics),
+                                                           **_contest_targets(config["pipeline"]))
+        winners, losers = ((fine_grid, row), (coarse_grid, coarse)) if finer_wins else ((coarse_grid, coarse), finer_rows)
+        if not finer_wins:
+            config = {**config, registry.FALLBACK.name: coarse_params}
+        kept = [dataclasses.replace(r, folder=keep_in_main(r.name, r.folder)) for r in winners]
+        finer_info["finer_grid.kept"] = "finer" if finer_wins else "coarser"
+        finer_info["finer_grid.other_folder"] = reports.other_grid_folder(kept[1].folder).name
+        if row is None:
+            finer_info["finer_grid.error"] = error
+        else:
+            other = coarse if finer_wins else row
+            finer_info.update({f"finer_grid.other.{m}": other.metrics[m] for m in CONTEST_METRICS if m in other.metrics})
+
+        def filed(r):
+            if any(r is w for w in winners):
+                return kept[0] if r is winners[0] else kept[1]
+            if any(r is loser for loser in losers) and not r.status.startswith("failed"):
+                return dataclasses.replace(r, status=f"{r.status} (other grid)", metrics={},
+                                           folder=reports.other_grid_folder(reports.main_folder(r.folder)))
+            return r
+
+        rows[:] = [filed(r) for r in rows]
+        getattr(hooks, "finer_grid", lambda *_: None)(finer_info)
+        if row is not None:
+            hooks.end(filed(row))
+
     def keep_in_main(stage_name, folder) -> Path:
         """Move the kept mesh of ``stage_name`` from ``folder`` into the stage's main folder (swapped with
         its runner-up twin: the kept mesh is where users and reruns look first) and make it the stage's
@@ -304,21 +366,27 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     def finish(stage_name, row) -> list | None:
         """File a stage's ``row`` (computed or cached); returns the stages to run instead of the rest of
         the chain, or None to go on."""
+        if coarser is not None and stage_name in registry.FALLBACK_AFTER:
+            rows.append(row)
+            settle_finer(row)
+            return None
         if contest is not None and stage_name in registry.FALLBACK_AFTER:
             settle_contest(row)
-            return None
+            return finer_grid_chain()
         if may_fall_back and fallback is None and contest is None and too_poor(stage_name, row, row.folder, key):
             return fall_back(StageRow(stage_name, "failed", row.wall_s, row.folder))
         if wants_contest(stage_name, row):
             return start_contest(row)
-        if row.folder != reports.main_folder(row.folder):  # an earlier comparison's runner-up is this run's mesh
-            alongside_made = side.made(row.folder, key)  # or the grid route's, a fallback's mesh
+        if row.folder != reports.main_folder(row.folder) and coarser is None:
+            # an earlier comparison's runner-up is this run's mesh, or the grid route's (a fallback's
+            # mesh), or the other grid mesh of an earlier distance refinement
+            alongside_made = side.made(row.folder, key)
             row = dataclasses.replace(row, folder=keep_in_main(stage_name, row.folder))
             if alongside_made:  # the twin now holds the polycube mesh it replaced: gone, as without the child
                 shutil.rmtree(reports.runner_up_folder(row.folder), ignore_errors=True)
         rows.append(row)
         hooks.end(row)
-        return None
+        return finer_grid_chain()
 
     def too_poor(stage_name, row, folder, key) -> bool:
         """Whether ``row`` is a stage of :data:`registry.FALLBACK_AFTER` on the polycube route whose mesh
@@ -386,8 +454,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         inputs = {arg: digests[ref] for arg, ref in stage.inputs.items()}
         key = cache.stage_key(stage.name, stage.version, params, inputs)
         folder = out / _folder(stage)
-        if stage.name in registry.FALLBACK_AFTER:
-            folder, state = _pick_folder(folder, key, taken=contest.folder if contest is not None else None)
+        if stage.name in registry.FALLBACK_AFTER or stage.name == registry.FALLBACK.name:
+            folder, state = _pick_folder(folder, key, taken=contest.folder if contest is not None else None,
+                                         other_grid=coarser is not None)
         else:
             state = cache.verify(folder, key)
         made_alongside = side.made(folder, key)
@@ -395,7 +464,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         can_fall_back = (may_fall_back and fallback is None and contest is None
                          and stage.name in registry.FALLBACK_REPLACES + registry.FALLBACK_AFTER)
         can_refine = (fallback is not None and refinements_left > 0 and stage.name != registry.FALLBACK.name
-                      and any(r.name == registry.FALLBACK.name for r in rows))
+                      and coarser is None and any(r.name == registry.FALLBACK.name for r in rows))
         if not recompute and state == "stale" and stage.name == registry.FALLBACK.name:
             state = _refined_grid_state(out, folder, stage, params, inputs)
         if not recompute:
@@ -422,7 +491,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             cache.warn_corrupt(stage.name, folder)
         can_refine_tets = tet_refinements_left > 0 and stage.name in registry.FALLBACK_REPLACES
         known = (stage_store.known_failure(folder, key)
-                 if (can_fall_back or can_refine or can_refine_tets or contest is not None) and not force else None)
+                 if (can_fall_back or can_refine or can_refine_tets or contest is not None or coarser is not None)
+                 and not force else None)
         if (known is not None and known["type"] == LowQualityError.__name__
                 and not _broken_bounds(known.get("metrics", {}), config["pipeline"])):
             known = None  # a mesh too poor for earlier bounds, not for these
@@ -431,6 +501,11 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             retry = refine_tets(stage.name, known["error"], [row])
             if retry is not None:
                 raise retry
+        if known is not None and coarser is not None:  # the finer grid failed here before: the coarser one stays
+            rows.append(row)
+            settle_finer(None, known["error"])
+            stages_, index = [], 0
+            continue
         if known is not None and contest is not None:  # the grid route failed here before: the polycube mesh stays
             rows.append(row)
             settle_contest(None, known["error"])
@@ -457,6 +532,12 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             if retry is not None:
                 stage_store.remember_failure(folder, key, exc, wall)
                 raise retry from None
+            if coarser is not None:  # the finer grid route failed: the coarser grid mesh stays
+                stage_store.remember_failure(folder, key, exc, wall)
+                rows.append(StageRow(stage.name, "failed", wall, folder))
+                settle_finer(None, str(exc))
+                stages_, index = [], 0
+                continue
             if contest is not None:  # the grid route failed: the polycube mesh stays
                 stage_store.remember_failure(folder, key, exc, wall)
                 rows.append(StageRow(stage.name, "failed", wall, folder))
@@ -474,7 +555,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
-            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info, **failure})
+            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info, **finer_info, **failure})
             if full_run:
                 report.write_report(out, rows=_shown(prior, rows))
             raise
@@ -488,7 +569,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         instead = finish(stage.name, row)
         if instead is not None:
             stages_, index = instead, 0
-    write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info})
+    write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info, **finer_info})
     if full_run:
         report.write_report(out, rows=_shown(prior, rows))
     return RunResult(out=out, rows=_shown(prior, rows))
@@ -520,6 +601,20 @@ def _broken_bounds(metrics, options, bounds=None) -> list[str]:
 CONTEST_BOUNDS = {"hex.min_scaled_jacobian": ("compare_grid_below", "min"),
                   "hex.mean_scaled_jacobian": ("compare_grid_mean_below", "min"),
                   "hex.hausdorff_rel": ("compare_grid_hausdorff_above", "max")}
+
+
+def _distance_miss(metrics, options) -> str:
+    """Why a grid mesh with these ``metrics`` is made again finer under the ``pipeline`` ``options``
+    (``grid_distance_refinements``): it has no inverted hex and meets the scaled Jacobian targets
+    (``contest_min_sj``, ``contest_mean_sj``) but not the distance one (``contest_hausdorff``), the one a
+    finer grid's staircase comes nearer; the phrase, or "" when it is not."""
+    haus, goal = metrics.get("hex.hausdorff_rel"), options["contest_hausdorff"]
+    if (haus is None or not goal > 0 or haus <= goal or metrics.get("hex.inverted", 0)
+            or metrics["hex.min_scaled_jacobian"] < options["contest_min_sj"]
+            or metrics["hex.mean_scaled_jacobian"] < options["contest_mean_sj"]):
+        return ""
+    return (f"hex.hausdorff_rel {haus:.3g} is above pipeline.contest_hausdorff = {goal:g}, the scaled "
+            "Jacobian targets met")
 
 
 def _contest_reasons(metrics, options) -> list[str]:
@@ -568,14 +663,15 @@ def _contest_verdict(grid_row, poly_row) -> str:
             f"({figures(poly_row.metrics)})")
 
 
-def _pick_folder(folder, key, taken=None) -> tuple[Path, str]:
-    """(folder, its cache state) of a :data:`registry.FALLBACK_AFTER` stage for ``key``: ``folder`` or its
-    runner-up twin, whichever holds it; else the one that is not ``taken`` (by the other route's
-    mesh, in a comparison), ``folder`` first."""
-    twin = reports.runner_up_folder(folder)
-    states = {candidate: cache.verify(candidate, key) for candidate in (folder, twin)}
+def _pick_folder(folder, key, taken=None, other_grid=False) -> tuple[Path, str]:
+    """(folder, its cache state) of a :data:`registry.FALLBACK_AFTER` stage or the grid mesher for ``key``:
+    ``folder`` or its runner-up or other-grid twin, whichever holds it; else, with ``other_grid`` (the
+    finer grid mesh of a distance refinement), the other-grid twin; else the one of ``folder`` and its
+    runner-up twin that is not ``taken`` (by the other route's mesh, in a comparison), ``folder`` first."""
+    twin, other = reports.runner_up_folder(folder), reports.other_grid_folder(folder)
+    states = {candidate: cache.verify(candidate, key) for candidate in (folder, twin, other)}
     fresh = [candidate for candidate, state in states.items() if state == "fresh"]
-    pick = fresh[0] if fresh else twin if taken == folder else folder
+    pick = fresh[0] if fresh else other if other_grid else twin if taken == folder else folder
     return pick, states[pick]
 
 
@@ -630,11 +726,14 @@ def adopt_tet_refinement(memo: dict, config) -> dict:
 
 
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:
-    """"fresh" when ``folder`` holds the refined grid mesh of the run that fell back (its parameters differ
-    from ``params`` only in :data:`registry.REFINED_PARAMS`, on the same inputs), else "stale": a rerun
-    of a later stage alone then uses it (the refined size is known only from that run)."""
+    """"fresh" when ``folder`` holds the refined grid mesh of the run that fell back, or the finer grid mesh
+    that it kept for the distance (its parameters differ from ``params`` only in
+    :data:`registry.REFINED_PARAMS`, on the same inputs), else "stale": a rerun of a later stage alone
+    then uses it (the refined size is known only from that run)."""
     man = cache.read_manifest(folder)
-    if man is None or not reports.read_fallback(out).get("fallback.grid_refinements"):
+    refined = (reports.read_fallback(out).get("fallback.grid_refinements")
+               or reports.read_finer_grid(out).get("finer_grid.kept") == "finer")
+    if man is None or not refined:
         return "stale"
     theirs = man.get("params", {})
 

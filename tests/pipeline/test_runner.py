@@ -422,7 +422,8 @@ def toy_contest(toy_fallback, monkeypatch):
     """a -> b (the polycube route, b.offset sets its mesh's min SJ) -> q, or a -> g (the grid mesher,
     g.shift sets its min SJ) -> q; q's "scaled Jacobians" are its input values (V is in [0, 1])."""
     stages = list(registry.ALL_STAGES)
-    stages[2] = registry.Stage("c", "toy_stages", "stage_q", {"Xb": "b.Xb"}, {"limit": (0.0, None)})
+    stages[2] = registry.Stage("c", "toy_stages", "stage_q", {"Xb": "b.Xb"},
+                               {"limit": (0.0, None), "distance_scale": (0.0, None)})
     monkeypatch.setattr(registry, "ALL_STAGES", tuple(stages))
     monkeypatch.setattr(registry, "FALLBACK_AFTER", ("c",))
     # the toy meshes' means are their mid values, all below compare_grid_mean_below = 0.9: only the
@@ -545,6 +546,97 @@ def test_the_polycube_mesh_stays_when_the_grid_route_fails(toy_contest):
     failing_grid = _run(src, out, overrides + ["g.fail=true"])
     assert [(r.name, r.status) for r in failing_grid.rows][3:] == [("g", "failed"), ("c", "cached")]
     assert "g cannot do it" in _summary(out)["contest.grid_error"]
+
+# the toy grid mesh's "cell size" is g's shift: its min SJ (the shift) falls and its distance (a tenth of it)
+# shrinks with it; the targets make the default grid mesh (shift 0.5) miss the distance only
+DISTANCE = ["c.distance_scale=0.1", "pipeline.contest_min_sj=0.3", "pipeline.contest_mean_sj=0.5",
+            "pipeline.contest_hausdorff=0.045"]
+
+
+@pytest.fixture
+def toy_finer(toy_contest, monkeypatch):
+    factor = {"shift": 0.9, "fail": False}  # the finer grid's shift, relative to the coarser one's
+    monkeypatch.setattr(registry, "refine_fallback", lambda params, metrics, factor_=None, **_: dict(
+        params, shift=factor["shift"] * metrics["g.value"], fail=factor["fail"]))
+    monkeypatch.setattr(registry, "REFINED_PARAMS", ("shift", "fail"))
+    return (*toy_contest, factor)
+
+
+def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer):
+    src, out, factor = toy_finer
+    res = _run(src, out, ["b.fail=true"] + DISTANCE)
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed"), ("a", "computed"), ("b", "failed"), ("g", "computed (other grid)"),
+        ("c", "computed (other grid)"), ("g", "computed"), ("c", "computed")]
+    assert _route(out / "03_c") == pytest.approx(0.45) and _route(out / "03_c_other_grid") == 0.5
+    assert float(cache.load_arrays(out / "02_g")["Xb"].min()) == pytest.approx(0.45)
+    summary = _summary(out)
+    assert summary["finer_grid.kept"] == "finer" and summary["hex.hausdorff_rel"] == pytest.approx(0.045)
+    assert summary["finer_grid.other.hex.hausdorff_rel"] == pytest.approx(0.05) and summary["g.value"] == pytest.approx(0.45)
+    assert "above pipeline.contest_hausdorff = 0.045" in summary["finer_grid.reason"]
+    assert summary["finer_grid.other_folder"] == "03_c_other_grid"
+    assert "ran again with finer cells" in (out / "report.html").read_text()
+    # a rerun takes both grid meshes from the cache and keeps the same one
+    calls = (dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS))
+    rerun = _run(src, out, ["b.fail=true"] + DISTANCE)
+    assert [r.status for r in rerun.rows][3:] == ["cached (other grid)", "cached (other grid)", "cached", "cached"]
+    assert (dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS)) == calls
+    assert _route(out / "03_c") == pytest.approx(0.45) and _summary(out)["finer_grid.kept"] == "finer"
+    # without the refinement the coarser grid mesh is the run's, from the cache, back in the stage folders
+    off = _run(src, out, ["b.fail=true", "pipeline.grid_distance_refinements=0"] + DISTANCE)
+    assert [r.status for r in off.rows][3:] == ["cached", "cached"] and _route(out / "03_c") == 0.5
+    assert "finer_grid.kept" not in _summary(out) and toy_stages.QUALITY_CALLS == calls[1]
+
+
+def test_the_coarser_grid_mesh_stays_when_the_finer_one_is_poorer_or_fails(toy_finer):
+    src, out, factor = toy_finer
+    factor["shift"] = 0.4  # min SJ 0.2: below contest_min_sj
+    res = _run(src, out, ["b.fail=true"] + DISTANCE)
+    assert [r.status for r in res.rows][3:] == ["computed", "computed", "computed (other grid)",
+                                                "computed (other grid)"]
+    assert _route(out / "03_c") == 0.5 and _route(out / "03_c_other_grid") == pytest.approx(0.2)
+    assert float(cache.load_arrays(out / "02_g")["Xb"].min()) == 0.5
+    summary = _summary(out)
+    assert summary["finer_grid.kept"] == "coarser" and summary["hex.min_scaled_jacobian"] == 0.5
+    assert summary["g.value"] == 0.5 and summary["finer_grid.other.hex.min_scaled_jacobian"] == pytest.approx(0.2)
+    factor.update(shift=0.9, fail=True)
+    failing = _run(src, out, ["b.fail=true"] + DISTANCE)
+    assert [(r.name, r.status) for r in failing.rows][3:] == [("g", "cached"), ("c", "cached"), ("g", "failed")]
+    assert _route(out / "03_c") == 0.5 and "g cannot do it" in _summary(out)["finer_grid.error"]
+
+
+def test_a_grid_mesh_that_beat_the_polycube_mesh_is_made_again_finer_too(toy_finer):
+    src, out, factor = toy_finer
+    overrides = ["b.offset=0.1"] + DISTANCE  # the polycube mesh's min SJ 0.1
+    res = _run(src, out, overrides)
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("g", "computed (other grid)"), ("c", "computed (runner-up)"), ("c", "computed (other grid)"),
+        ("g", "computed"), ("c", "computed")]
+    assert _route(out / "03_c") == pytest.approx(0.45) and _route(out / "03_c_other_grid") == 0.5
+    assert _route(out / "03_c_runner_up") == pytest.approx(0.1)
+    summary = _summary(out)
+    assert summary["contest.kept"] == "grid" and summary["finer_grid.kept"] == "finer"
+    calls = dict(toy_stages.QUALITY_CALLS)
+    rerun = _run(src, out, overrides)
+    assert [r.status for r in rerun.rows][3:] == ["cached (other grid)", "cached (runner-up)", "cached (other grid)",
+                                                  "cached", "cached"]
+    assert toy_stages.QUALITY_CALLS == calls and _route(out / "03_c_runner_up") == pytest.approx(0.1)
+    from pipeline import cli
+
+    assert cli.main(["cache", "clear", "b", "--out", str(out)]) == 0  # both grid meshes go with the rest
+    assert not list(out.glob("02_*")) and not list(out.glob("03_*")) and (out / "01_a").is_dir()
+
+
+def test_the_finer_grid_mesh_is_only_made_for_a_distance_miss():
+    options = {"contest_min_sj": 0.3, "contest_mean_sj": 0.9, "contest_hausdorff": 0.01}
+    good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.015}
+    assert "0.015 is above pipeline.contest_hausdorff = 0.01" in runner._distance_miss(good, options)
+    for other in ({"hex.hausdorff_rel": 0.009}, {"hex.min_scaled_jacobian": 0.2}, {"hex.mean_scaled_jacobian": 0.89},
+                  {"hex.inverted": 1}):
+        assert runner._distance_miss({**good, **other}, options) == ""
+    assert runner._distance_miss(good, {**options, "contest_hausdorff": 0}) == ""
+    assert runner._distance_miss({k: v for k, v in good.items() if k != "hex.hausdorff_rel"}, options) == ""
+
 
 def test_every_broken_quality_bound_is_named():
     options = {"min_polycube_sj": 0.05, "max_polycube_hausdorff": 0.04}

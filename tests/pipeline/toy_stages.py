@@ -61,10 +61,14 @@ def stage_g(V, *, shift: float = 0.5, fail: bool = False):
 QUALITY_CALLS = {"q": 0}
 
 
-def stage_q(Xb, *, limit: float = float("inf")):
-    """Stand-in for postprocess: its "hexes" are its input values, their scaled Jacobians the values."""
+def stage_q(Xb, *, limit: float = float("inf"), distance_scale: float = 0.0):
+    """Stand-in for postprocess: its "hexes" are its input values, their scaled Jacobians the values; with
+    ``distance_scale``, its Hausdorff distance is that x its min."""
     QUALITY_CALLS["q"] += 1
     if Xb.max() > limit:
         raise StageFailedError(f"q cannot take values over {limit}.")
-    return RB(Xb=Xb * 2, metrics={"hex": {"count": int(Xb.size), "min_scaled_jacobian": float(Xb.min()),
-                                          "mean_scaled_jacobian": float(Xb.mean()), "inverted": 0}})
+    quality = {"count": int(Xb.size), "min_scaled_jacobian": float(Xb.min()), "mean_scaled_jacobian": float(Xb.mean()),
+               "inverted": 0}
+    if distance_scale > 0:
+        quality["hausdorff_rel"] = distance_scale * float(Xb.min())
+    return RB(Xb=Xb * 2, metrics={"hex": quality})
