@@ -73,6 +73,7 @@ def flat_row(rec: dict) -> dict:
         row[f"t_{stage}"] = round(float(t), 3)
     row["t_total"] = round(sum(float(t) for t in times.values()), 3) if times else None
     row["tet_refinements"] = s.get("pipeline.tet_refinements", 0)
+    row["finer_grid"] = s.get("finer_grid.kept", "")  # "finer" / "coarser": a grid mesh made again finer
     for k in ("peak_rss_mb", "peak_rss_method", "wall_s", "stages_cached", "stages_computed", "run", "report"):
         row[k] = rec.get(k)
     return row
@@ -156,6 +157,8 @@ def results_markdown(rows, meta, plots) -> str:
             outcome = _outcome(r)
             if r.get("tet_refinements"):
                 outcome += ", on a finer tet mesh"
+            if r.get("finer_grid") == "finer":
+                outcome += ", on a finer grid for the distance"
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)

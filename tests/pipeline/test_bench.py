@@ -284,7 +284,7 @@ def test_a_run_served_from_the_cache_reports_the_peak_of_the_run_that_computed_i
             "computed them.") in md
 
 
-def test_a_run_on_a_finer_tet_mesh_says_so_in_the_results_table():
+def test_a_run_on_a_finer_tet_mesh_or_grid_says_so_in_the_results_table():
     from pipeline import bench_results
 
     rec = {"model": "m", "mode": "on", "success": True, "failed_stage": None, "failure": None,
@@ -293,6 +293,9 @@ def test_a_run_on_a_finer_tet_mesh_says_so_in_the_results_table():
     assert row["tet_refinements"] == 1
     md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
     assert "| ok, on a finer tet mesh |" in md
+    rec["summary"]["finer_grid.kept"] = "finer"  # and a grid mesh made again finer for the distance
+    md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
+    assert "| ok, on a finer tet mesh, on a finer grid for the distance |" in md
 
 
 def test_sharing_the_tet_mesh_shares_its_refinement_record(tmp_path):
