@@ -97,7 +97,7 @@ def write_report(out, *, stages=None, rows=None) -> Path:
         m.pop("wall_s", None)
         summary.update(m)
     status = {r.name: r.status for r in rows} if rows is not None else {}
-    status.update({name: "runner-up" for name in runner_up})
+    status.update({name: "other grid" if name.endswith(reports.OTHER_GRID) else "runner-up" for name in runner_up})
     page = _page(out, found, found_live, stale, expected, missing, failure, summary, status, fell_back, contest,
                  [(n, f) for n, f in found if n in runner_up], finer)
     path = out / REPORT
@@ -257,7 +257,7 @@ def _stage_table(found, expected, status, stale):
             state, pill = "left over (older run)", "stale"
         elif name in status:
             state = status[name]
-            pill = "cached" if state in ("cached", "runner-up") else "computed"
+            pill = "cached" if state in ("cached", "runner-up", "other grid") else "computed"
         else:
             state = "stored" if cache.verify(folder, man.get("key", "")) == "fresh" else "corrupt"
             pill = "cached" if state == "stored" else "fail"

@@ -575,7 +575,8 @@ def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer
     assert summary["finer_grid.other.hex.hausdorff_rel"] == pytest.approx(0.05) and summary["g.value"] == pytest.approx(0.45)
     assert "above pipeline.contest_hausdorff = 0.045" in summary["finer_grid.reason"]
     assert summary["finer_grid.other_folder"] == "03_c_other_grid"
-    assert "ran again with finer cells" in (out / "report.html").read_text()
+    page = (out / "report.html").read_text()
+    assert "ran again with finer cells" in page and "other grid" in page
     # a rerun takes both grid meshes from the cache and keeps the same one
     calls = (dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS))
     rerun = _run(src, out, ["b.fail=true"] + DISTANCE)
