@@ -733,6 +733,19 @@ def test_the_grid_route_runs_alongside_a_tangled_polycube_mesh(toy_alongside, tm
     assert _route(poly / "03_c") == pytest.approx(0.1) and _route(poly / "03_c_runner_up") == pytest.approx(0.05)
 
 
+def test_the_grid_mesh_made_alongside_can_be_made_again_finer(toy_alongside, monkeypatch):
+    monkeypatch.setattr(registry, "refine_fallback", lambda params, metrics, **_: dict(
+        params, shift=0.9 * metrics["g.value"]))
+    monkeypatch.setattr(registry, "REFINED_PARAMS", ("shift",))
+    src, out = toy_alongside
+    res = _run(src, out, ["b.offset=0.1"] + DISTANCE)
+    assert [(r.name, r.status) for r in res.rows][3:] == [
+        ("g", "computed alongside (other grid)"), ("c", "computed (runner-up)"),
+        ("c", "computed alongside (other grid)"), ("g", "computed"), ("c", "computed")]
+    assert _route(out / "03_c") == pytest.approx(0.45) and _route(out / "03_c_other_grid") == 0.5
+    assert _route(out / "03_c_runner_up") == pytest.approx(0.1) and not _hidden(out)
+
+
 def test_a_fallback_takes_the_grid_route_computed_alongside(toy_alongside):
     src, out = toy_alongside
     res = _run(src, out, ["b.offset=0.1", "pipeline.min_polycube_sj=0.2"])  # the polycube mesh is too poor
