@@ -60,6 +60,16 @@ def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_
     assert s["fallback.stage"] == "postprocess" and s["fallback.type"] == "LowQualityError"
     assert f"below pipeline.min_polycube_sj = {floor:g}" in s["fallback.error"]
     assert s["hex.inverted"] == 0 and s["gridmesh.n_hex"] > 0 and (out / "07_gridmesh").is_dir()
+    # a distance target this grid mesh misses, the scaled Jacobian ones met: a finer grid mesh is made too
+    tight = [f"pipeline.min_polycube_sj={floor}", f"pipeline.contest_hausdorff={0.5 * s['hex.hausdorff_rel']}",
+             "pipeline.contest_min_sj=0.01", "pipeline.contest_mean_sj=0.01"]
+    assert cli.main(["run", "--out", str(out), "-q"] + [a for t in tight for a in ("--set", t)]) == 0
+    finer = _summary(out)
+    assert finer["finer_grid.kept"] in ("finer", "coarser") and finer["hex.inverted"] == 0
+    assert finer["finer_grid.other.hex.count"] > 0 and (out / "08_postprocess_other_grid" / "hex.vtu").is_file()
+    sizes = sorted(json.loads((out / f / "metrics.json").read_text())["gridmesh.size"]
+                   for f in ("07_gridmesh", "07_gridmesh_other_grid"))
+    assert sizes[0] == pytest.approx(registry.GRID_DISTANCE_REFINEMENT * sizes[1])
     assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0"]) == 0
     assert "fallback.used" not in _summary(out)
 
