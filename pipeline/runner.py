@@ -46,6 +46,12 @@ class _Arrays:
         self.mem: dict[str, np.ndarray] = {}
         self.folders: dict[str, Path] = {}
 
+    def use_folder(self, stage, folder):
+        """Read ``stage``'s outputs from ``folder`` from now on, dropping those held in memory (another
+        folder's or an earlier computation's: the grid mesher's two meshes of a distance refinement)."""
+        self.mem = {k: v for k, v in self.mem.items() if not k.startswith(f"{stage}.")}
+        self.folders[stage] = folder
+
     def get(self, ref):
         if ref not in self.mem:
             stage = ref.split(".", 1)[0]
@@ -358,8 +364,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         main = reports.main_folder(folder)
         if folder != main:
             cache.swap_folders(folder, main)
-        arrays.mem = {k: v for k, v in arrays.mem.items() if not k.startswith(f"{stage_name}.")}
-        arrays.folders[stage_name] = main
+        arrays.use_folder(stage_name, main)
         digests.update({f"{stage_name}.{k}": d for k, d in cache.read_manifest(main)["outputs"].items()})
         return main
 
@@ -479,7 +484,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
                     f"stage {stage.name} is {state} in {out}; run it first (hexcube run --until {stage.name})."
                 )
             man = cache.read_manifest(folder)
-            arrays.folders[stage.name] = folder
+            arrays.use_folder(stage.name, folder)
             digests.update({f"{stage.name}.{k}": d for k, d in man["outputs"].items()})
             row = StageRow(stage.name, "computed alongside" if made_alongside else "cached",
                            float(reports.read_metrics(folder).get("wall_s", 0.0)), folder, reports.read_metrics(folder))

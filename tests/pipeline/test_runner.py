@@ -587,6 +587,11 @@ def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer
     off = _run(src, out, ["b.fail=true", "pipeline.grid_distance_refinements=0"] + DISTANCE)
     assert [r.status for r in off.rows][3:] == ["cached", "cached"] and _route(out / "03_c") == 0.5
     assert "finer_grid.kept" not in _summary(out) and toy_stages.QUALITY_CALLS == calls[1]
+    # a postprocess change: both grid meshes from the cache, each postprocess made again on its own mesh
+    changed = _run(src, out, ["b.fail=true", "c.limit=10"] + DISTANCE)
+    assert [r.status for r in changed.rows][3:] == ["cached (other grid)", "computed (other grid)", "cached",
+                                                    "computed"]
+    assert _route(out / "03_c") == pytest.approx(0.45) and _route(out / "03_c_other_grid") == 0.5
 
 
 def test_the_coarser_grid_mesh_stays_when_the_finer_one_is_poorer_or_fails(toy_finer):
