@@ -7,7 +7,8 @@
    surface relaxed (``relax_sweeps``, stages/fold_release.relax_slid_surface).
 1. Padding: one pillow layer under the boundary, or under its smooth patches that need it (selective;
    stages/mesh/hexmesh.pillow and padding_selection, mitred inward offset). Steps 2-4 finish every
-   candidate (no layer, full, selective); the best is kept and polished.
+   candidate (no layer, full, selective; and a thinner full layer when the best is below the target
+   minimum, ``thin_padding_offset``); the best is kept and polished.
 2. Untangling / quality optimisation: the foldover-free elliptic energy (stages/mesh/untangle.py) on
    the 8 corner tets of every hex with the unit cube as reference, boundary points fixed; its result
    is kept only if it has no more inverted hexes and a min scaled Jacobian at least as high.
@@ -59,7 +60,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 38
+VERSION = 39
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,7 @@ class PostprocessMetrics:
     input_min_scaled_jacobian: float
     n_feature_points: int       # hex boundary points on sharp feature curves
     n_corner_points: int        # hex boundary points fixed at feature corners
+    thin_padding: bool = False  # the kept mesh has the thinner layer (thin_padding_offset)
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,7 @@ def postprocess(
     *,
     padding: Literal["auto", "on", "off", "selective"] = "auto",
     padding_offset: float = 0.3,
+    thin_padding_offset: float = 0.2,
     smoothing: bool = True,
     smoothing_iterations: int = 10,
     smoothing_step: float = 0.5,
@@ -163,6 +166,14 @@ def postprocess(
         the corner (hexme_i11o_s1: min SJ 0.080 when it did).
     padding_offset : float
         Inward offset of the old boundary, relative to its local mean edge length.
+    thin_padding_offset : float
+        With ``padding`` 'auto' or 'on', when the best candidate's minimum scaled Jacobian is below
+        :data:`THIN_PADDING_BELOW`, the mesh is also finished with a full layer of this offset (from the
+        surface the best candidate came from), and kept if :func:`better` (metric ``thin_padding``; 0
+        disables). Where the boundary's hexes meet an acute rim, a thinner layer shears less:
+        hexme_n10o_qtorus_cyl's polycube mesh 0.262 / 0.926 / 1.53 % -> 0.353 / 0.930 / 1.59 % (the
+        bench's raw mesh). As the only offset, 0.2 cost other models: cinolib_bunny's polycube mesh fell
+        from 0.462 to 0.085 (see the README).
     smoothing : bool
         Run the smoothing sweeps.
     smoothing_iterations : int
@@ -342,6 +353,14 @@ def postprocess(
     for other in candidates[1:]:
         if better(other["quality"], best["quality"]):
             best = other
+    if (thin_padding_offset > 0 and padding in ("auto", "on") and len(H)
+            and best["quality"].min_scaled_jacobian < THIN_PADDING_BELOW):
+        start = relaxed if best["relaxed"] else P
+        thin_job = dict(layer="full", relaxed=best["relaxed"], options=options,
+                        **dict(zip(("P", "H", "n_pad"), hexmesh.pillow(start, H, offset=thin_padding_offset))))
+        thin = dict(_finish_all([thin_job], X, F)[0], layer="full", relaxed=best["relaxed"], thin=True)
+        if better(thin["quality"], best["quality"]):
+            best = thin
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
@@ -377,9 +396,15 @@ def postprocess(
         input_min_scaled_jacobian=sj_in,
         n_feature_points=int(np.sum(best["kind"] == 1)),
         n_corner_points=int(np.sum(best["kind"] == 2)),
+        thin_padding=bool(best.get("thin", False)),
     )
     return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
                              sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+#: the best candidate's minimum scaled Jacobian below which a thinner full layer is tried too
+#: (``thin_padding_offset``): the target minimum
+THIN_PADDING_BELOW = 0.3
 
 
 #: candidates are finished in two processes when there are at least this many (a tangled mesh: its

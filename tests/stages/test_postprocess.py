@@ -83,6 +83,22 @@ def test_auto_padding_keeps_the_better_mesh(box, curved):
     assert auto == (on if better(on, off) else off)
 
 
+def test_a_poor_best_candidate_is_tried_with_a_thinner_layer_too(curved, monkeypatch):
+    import stages.postprocess as pp
+
+    m, X, F = curved
+    default = postprocess(m.P, m.H, X, F, padding="auto")  # min 0.87: above the bound, no thinner layer
+    assert not default.metrics.thin_padding
+    assert default.metrics.hex == postprocess(m.P, m.H, X, F, padding="auto", thin_padding_offset=0).metrics.hex
+    monkeypatch.setattr(pp, "THIN_PADDING_BELOW", 1.01)  # every mesh is "poor": the thinner layer is tried
+    off, on, thin = (postprocess(m.P, m.H, X, F, padding=pad, padding_offset=offset, thin_padding_offset=0).metrics.hex
+                     for pad, offset in (("off", 0.3), ("on", 0.3), ("on", 0.15)))
+    first = on if better(on, off) else off
+    auto = postprocess(m.P, m.H, X, F, padding="auto", thin_padding_offset=0.15).metrics
+    assert auto.hex == (thin if better(thin, first) else first)
+    assert auto.thin_padding == better(thin, first) and auto.hex.inverted == 0
+
+
 def test_min_sj_within_the_tie_goes_to_the_higher_mean():
     def quality(min_sj, below, mean, inverted=0):
         return HexQuality(count=100, min_scaled_jacobian=min_sj, mean_scaled_jacobian=mean, inverted=inverted,
