@@ -37,9 +37,10 @@ def _extra_tables():
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
-                     grid_distance_refinements: int = 1, tet_refinements: int = 1, refine_max_tets: int = 60000, min_polycube_sj: float = 0.05,
-                     max_polycube_hausdorff: float = 0.04, compare_grid_below: float = 0.3,
-                     compare_grid_mean_below: float = 0.9, compare_grid_hausdorff_above: float = 0.01,
+                     grid_distance_refinements: int = 1, tet_refinements: int = 1, refine_max_tets: int = 60000,
+                     min_polycube_sj: float = 0.05, max_polycube_hausdorff: float = 0.04,
+                     compare_grid_below: float = 0.3, compare_grid_mean_below: float = 0.9,
+                     compare_grid_hausdorff_above: float = 0.01,
                      contest_min_sj: float = 0.3, contest_mean_sj: float = 0.9, contest_hausdorff: float = 0.01,
                      grid_alongside: bool = True):
     """How the run goes on when the polycube route fails or its mesh is poor.

@@ -332,7 +332,10 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         fine_grid = next((r for r in finer_rows if r.name == registry.FALLBACK.name), None)
         finer_wins = row is not None and closer_to_targets(_quality(row.metrics), _quality(coarse.metrics),
                                                            **_contest_targets(config["pipeline"]))
-        winners, losers = ((fine_grid, row), (coarse_grid, coarse)) if finer_wins else ((coarse_grid, coarse), finer_rows)
+        if finer_wins:
+            winners, losers = (fine_grid, row), (coarse_grid, coarse)
+        else:
+            winners, losers = (coarse_grid, coarse), finer_rows
         if not finer_wins:
             config = {**config, registry.FALLBACK.name: coarse_params}
         kept = [dataclasses.replace(r, folder=keep_in_main(r.name, r.folder)) for r in winners]
@@ -342,7 +345,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             finer_info["finer_grid.error"] = error
         else:
             other = coarse if finer_wins else row
-            finer_info.update({f"finer_grid.other.{m}": other.metrics[m] for m in CONTEST_METRICS if m in other.metrics})
+            finer_info.update({f"finer_grid.other.{m}": other.metrics[m] for m in CONTEST_METRICS
+                               if m in other.metrics})
 
         def filed(r):
             if any(r is w for w in winners):
@@ -560,7 +564,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
                 stages_, index = refine_grid(StageRow(stage.name, "failed", wall, folder), str(exc)), 0
                 continue
             # keep what was done and say where it stopped (reports and benchmarks read this)
-            write_summary(out, _shown(prior, rows), failure={**refined, **(fallback or {}), **contest_info, **finer_info, **failure})
+            write_summary(out, _shown(prior, rows),
+                          failure={**refined, **(fallback or {}), **contest_info, **finer_info, **failure})
             if full_run:
                 report.write_report(out, rows=_shown(prior, rows))
             raise
