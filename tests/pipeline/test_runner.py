@@ -556,7 +556,7 @@ DISTANCE = ["c.distance_scale=0.1", "pipeline.contest_min_sj=0.3", "pipeline.con
 @pytest.fixture
 def toy_finer(toy_contest, monkeypatch):
     factor = {"shift": 0.9, "fail": False}  # the finer grid's shift, relative to the coarser one's
-    monkeypatch.setattr(registry, "refine_fallback", lambda params, metrics, factor_=None, **_: dict(
+    monkeypatch.setattr(registry, "refine_fallback", lambda params, metrics, **_: dict(
         params, shift=factor["shift"] * metrics["g.value"], fail=factor["fail"]))
     monkeypatch.setattr(registry, "REFINED_PARAMS", ("shift", "fail"))
     return (*toy_contest, factor)
