@@ -338,9 +338,9 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             winners, losers = (coarse_grid, coarse), finer_rows
         if not finer_wins:
             config = {**config, registry.FALLBACK.name: coarse_params}
-        kept = [dataclasses.replace(r, folder=keep_in_main(r.name, r.folder)) for r in winners]
+        kept = {id(r): dataclasses.replace(r, folder=keep_in_main(r.name, r.folder)) for r in winners}
         finer_info["finer_grid.kept"] = "finer" if finer_wins else "coarser"
-        finer_info["finer_grid.other_folder"] = reports.other_grid_folder(kept[1].folder).name
+        finer_info["finer_grid.other_folder"] = reports.other_grid_folder(kept[id(winners[1])].folder).name
         if row is None:
             finer_info["finer_grid.error"] = error
         else:
@@ -349,8 +349,8 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
                                if m in other.metrics})
 
         def filed(r):
-            if any(r is w for w in winners):
-                return kept[0] if r is winners[0] else kept[1]
+            if id(r) in kept:
+                return kept[id(r)]
             if any(r is loser for loser in losers) and not r.status.startswith("failed"):
                 return dataclasses.replace(r, status=f"{r.status} (other grid)", metrics={},
                                            folder=reports.other_grid_folder(reports.main_folder(r.folder)))

@@ -346,7 +346,7 @@ def postprocess(
         relaxed = relax_slid_surface(P, H, np.any(P != P_raw, axis=1), projector, sweeps=relax_sweeps)
         for job in _padding_jobs(relaxed, H, padding, padding_offset, cos_feat, options, untangle):
             jobs.append(dict(job, relaxed=True))
-    candidates = [dict(c, layer=j["layer"], relaxed=j["relaxed"]) for c, j in zip(_finish_all(jobs, X, F), jobs)]
+    candidates = _finished(jobs, X, F)
     if jobs[0]["layer"] == "none":
         candidates[0]["untangled"] |= released
     best = candidates[0]
@@ -355,12 +355,11 @@ def postprocess(
             best = other
     if (thin_padding_offset > 0 and padding in ("auto", "on") and len(H)
             and best["quality"].min_scaled_jacobian < THIN_PADDING_BELOW):
-        start = relaxed if best["relaxed"] else P
-        thin_job = dict(layer="full", relaxed=best["relaxed"], options=options,
-                        **dict(zip(("P", "H", "n_pad"), hexmesh.pillow(start, H, offset=thin_padding_offset))))
-        thin = dict(_finish_all([thin_job], X, F)[0], layer="full", relaxed=best["relaxed"], thin=True)
+        P_thin, H_thin, n_thin = hexmesh.pillow(relaxed if best["relaxed"] else P, H, offset=thin_padding_offset)
+        thin = _finished([dict(layer="full", P=P_thin, H=H_thin, n_pad=n_thin, options=options,
+                               relaxed=best["relaxed"])], X, F)[0]
         if better(thin["quality"], best["quality"]):
-            best = thin
+            best = dict(thin, thin=True)
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
                        projector)
@@ -437,6 +436,11 @@ def _finish_all(jobs, X, F):
     for i, candidate in zip(order, done):
         out[i] = candidate
     return out
+
+
+def _finished(jobs, X, F):
+    """The finished candidates of ``jobs`` (:func:`_finish_all`), each with its job's layer and surface."""
+    return [dict(c, layer=j["layer"], relaxed=j["relaxed"]) for c, j in zip(_finish_all(jobs, X, F), jobs)]
 
 
 def _finish_pending(i, pending=None):
