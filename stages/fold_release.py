@@ -29,7 +29,7 @@ from .mesh.simplices import face_normals
 
 def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
                            iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6,
-                           max_slide: float = 4.0, projector=None):
+                           max_slide: float = 4.0, along_features: bool = True, projector=None):
     """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
 
     Parameters
@@ -49,6 +49,12 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         no result and ends the slides. The slides of the benchmark's tangled polycube meshes move
         points 2.3 edges at most; one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88
         points 12 edges off the surface (Hausdorff 15 % of the bbox diagonal) and called it untangled.
+    along_features : bool, points on a feature edge slide along it (one variable each) and points at a
+        feature corner stay, instead of sliding in the tangent plane of their closest face, from which
+        the projection cannot always take them back (it is skipped where it would flatten a hex): on
+        hexme_n10o's 29-38° convex rim such slides moved the hex surface off the knife edge (the raw
+        mesh 0.89 % of the bbox diagonal from the input, 1.61 % after the slide; along it, 1.30 %).
+        When folds remain, the tangent-plane slide is tried too and kept if it leaves fewer.
     projector : SurfaceProjector, optional, of (X, F, feature_edges) when the caller has one (its AABB
         trees are then not built again).
 
@@ -77,8 +83,6 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     kind[on_surface], corner_of = _feature_kind(P1[on_surface], projector, 0.25 * edge)
     corner = np.full(len(P), -1)
     corner[on_surface] = corner_of
-    folded = sj1 <= 0
-    best, best_bad, Pk = None, n_bad, P1
 
     def project(Z, ids):  # kinds 0 and 1 are ON_FACE and ON_FEATURE; corners go back to their corner
         out = projector.project(Z[ids], kind[ids])
@@ -86,36 +90,55 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         out[at] = X[corner[ids[at]]]
         return out
 
-    for _ in range(slides):
-        # only the neighbourhood of the folds moves: its surface points slide, its interior points follow
-        near = _near(H, folded, rings)
-        slide = on_surface & near
-        ids = np.flatnonzero(slide)
-        interior = np.flatnonzero(~on_surface & grow_vertices(H, near, 2))
-        moving = slide.copy()
-        moving[interior] = True
-        T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
-        point_weight = np.bincount(T.ravel(), weights=np.repeat(w / 4.0, 4), minlength=len(P))
-        _, face = projector.closest_faces(Pk[ids])
-        B, c, z0 = ut.sliding_selection(Pk, interior, ids, N[face])
-        prox = np.zeros(len(z0))
-        prox[3 * len(interior):] = proximal * np.repeat(point_weight[ids], 2) / edge**2
-        # centred on the start P1 (its offset in the current tangent planes): the total slide is bounded
-        # (the interior variables have no pull, so their entries of the centre do not matter)
-        center = z0 + B.T @ (P1.ravel() - B @ z0 - c)
-        slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
-                           prox_center=center, ftol=ut.HEX_FTOL, valid_rounds=ut.HEX_VALID_ROUNDS,
-                           sigma_min=ut.FAST_SIGMA_MIN).X
-        if np.linalg.norm(slid[ids] - P1[ids], axis=1).max() > max_slide * edge:
-            break  # flung off the surface: neither a result nor a start for the next slide
-        n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))
-        if n_slid_bad <= best_bad:  # ties: the later slide, closer to the surface
-            best, best_bad, best_slide = slid, n_slid_bad, ids
-        if n_slid_bad == 0:
-            break
-        Pk = slid.copy()  # the next slide starts on the surface, around the folds left there
-        Pk[ids] = project(slid, ids)
-        folded |= scaled_jacobian(Pk, H) <= 0
+    def slide_passes(along):
+        """The slid state with the fewest folds (None when no slide beat the fixed boundary), its count
+        and its slid points; feature points slide along their edge, and feature corners stay, when
+        ``along``."""
+        folded = sj1 <= 0
+        best, best_bad, best_slide, Pk = None, n_bad, None, P1
+        for _ in range(slides):
+            # only the neighbourhood of the folds moves: its surface points slide, its interior points follow
+            near = _near(H, folded, rings)
+            slide = on_surface & near
+            ids = np.flatnonzero(slide)
+            interior = np.flatnonzero(~on_surface & grow_vertices(H, near, 2))
+            moving = slide.copy()
+            moving[interior] = True
+            T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
+            point_weight = np.bincount(T.ravel(), weights=np.repeat(w / 4.0, 4), minlength=len(P))
+            # along: feature points move on their edge, feature corners stay
+            on_line = ids[kind[ids] == 1] if along else ids[:0]
+            in_plane = ids[kind[ids] == 0] if along else ids
+            _, face = projector.closest_faces(Pk[in_plane])
+            B, c, z0 = ut.sliding_selection(Pk, interior, in_plane, N[face], on_line,
+                                            projector.feature_directions(Pk[on_line]))
+            prox = np.zeros(len(z0))
+            prox[3 * len(interior):] = proximal * np.concatenate(
+                [np.repeat(point_weight[in_plane], 2), point_weight[on_line]]) / edge**2
+            # centred on the start P1 (its offset in the current tangent planes): the total slide is bounded
+            # (the interior variables have no pull, so their entries of the centre do not matter)
+            center = z0 + B.T @ (P1.ravel() - B @ z0 - c)
+            slid = ut.untangle(T, G, w, B, c, z0, max_rounds=rounds, max_iter=iterations, prox=prox,
+                               prox_center=center, ftol=ut.HEX_FTOL, valid_rounds=ut.HEX_VALID_ROUNDS,
+                               sigma_min=ut.FAST_SIGMA_MIN).X
+            if np.linalg.norm(slid[ids] - P1[ids], axis=1).max() > max_slide * edge:
+                break  # flung off the surface: neither a result nor a start for the next slide
+            n_slid_bad = int(np.sum(scaled_jacobian(slid, H) <= 0))
+            if n_slid_bad <= best_bad:  # ties: the later slide, closer to the surface
+                best, best_bad, best_slide = slid, n_slid_bad, ids
+            if n_slid_bad == 0:
+                break
+            Pk = slid.copy()  # the next slide starts on the surface, around the folds left there
+            Pk[ids] = project(slid, ids)
+            folded |= scaled_jacobian(Pk, H) <= 0
+        return best, best_bad, best_slide
+
+    best, best_bad, best_slide = slide_passes(along_features)
+    if along_features and best_bad > 0 and np.any(kind == 1):
+        # held on their edges, the feature points may leave folds that sliding off them releases
+        other = slide_passes(False)
+        if other[0] is not None and other[1] < best_bad:
+            best, best_bad, best_slide = other
     if best is None or best_bad >= n_bad:
         return P1, 0
     return _project_where_valid(best, H, best_slide, project(best, best_slide)), len(best_slide)

@@ -60,7 +60,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 39
+VERSION = 40
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,7 @@ def postprocess(
     fit_sweeps: int = 40,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
+    slide_along_features: bool = True,
     relax_sweeps: int = 10,
     capture: bool = False,
     project: bool = True,
@@ -274,6 +275,13 @@ def postprocess(
         retract the boundary from protrusions, uncovering input surface: Hausdorff 5.7 % of the bbox
         diagonal on the kitten (2.5 % with the default pull), 7.6 % on hexme_i03o_m3 (2.3 %), at the
         price of a lower minimum scaled Jacobian on some models.
+    slide_along_features : bool
+        Sliding boundary points on a sharp feature edge of the input move along that edge (else in the
+        tangent plane of their closest face, which takes them off the edge); when that leaves folds,
+        the tangent-plane slide is tried too and kept if it leaves fewer. Why: on hexme_n10o's knife
+        edge (a convex rim of 29-38°) the tangent-plane slide moved the hex surface off the rim, from
+        0.89 % of the bbox diagonal in the raw mesh to 1.61 %; along it, 1.30 %, and the finished mesh
+        went from min SJ 0.051 / Hausdorff 1.61 % to 0.411 / 1.46 %.
     relax_sweeps : int
         When the fold release slid boundary points, the candidates are finished twice: from the slid
         state, and from it with the slid surface relaxed by this many tangential Laplacian sweeps,
@@ -333,6 +341,7 @@ def postprocess(
     if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
         P, n_slid = release_boundary_folds(P, H, X, F, feat_E, rings=slide_rings, rounds=untangle_rounds,
                                            iterations=untangle_iterations, proximal=slide_pull,
+                                           along_features=slide_along_features,
                                            projector=projector)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,

@@ -69,6 +69,15 @@ class SurfaceProjector:
             return np.full(len(points), np.inf)
         return self._edges.squared_distance(self.X, self.E, points)[0]
 
+    def feature_directions(self, points):
+        """(n, 3) unit directions of the feature edges closest to ``points`` (zeros when there are none)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if self._edges is None or not len(points):
+            return np.zeros_like(points)
+        edge = self._edges.squared_distance(self.X, self.E, points)[1]
+        d = self.X[self.E[edge, 1]] - self.X[self.E[edge, 0]]
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
     def project(self, points, kind):
         """Points of kind ``ON_FACE`` onto the faces, ``ON_FEATURE`` onto the feature edges, others unchanged."""
         out = np.array(points, dtype=np.float64).reshape(-1, 3)

@@ -176,8 +176,9 @@ def selection(index, values):
     return B, c
 
 
-def sliding_selection(P, free, plane, normals):
-    """Parametrisation ``x = B z + c`` in which some points move freely, some in a plane, the rest not.
+def sliding_selection(P, free, plane, normals, line=None, directions=None):
+    """Parametrisation ``x = B z + c`` in which some points move freely, some in a plane, some along a
+    line, the rest not.
 
     Parameters
     ----------
@@ -185,27 +186,34 @@ def sliding_selection(P, free, plane, normals):
     free : (nf,) int point ids moving in 3D (three variables each).
     plane, normals : (np,) int and (np, 3) unit normals: points moving in the plane through them
         orthogonal to the normal (two variables each, x = p + a t1 + b t2).
+    line, directions : (nl,) int and (nl, 3) unit directions, optional: points moving on the line
+        through them along the direction (one variable each, x = p + a d).
 
     Returns
     -------
-    B : (3 nX, nz) CSR; c : (3 nX,) float64; z0 : (nz,) float64.
+    B : (3 nX, nz) CSR; c : (3 nX,) float64; z0 : (nz,) float64. The variables are the free points'
+    coordinates, then two per plane point, then one per line point.
     """
     P = np.asarray(P, dtype=np.float64)
     free = np.asarray(free, dtype=np.int64)
     plane = np.asarray(plane, dtype=np.int64)
+    line = np.zeros(0, dtype=np.int64) if line is None else np.asarray(line, dtype=np.int64)
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    nf, npl = len(free), len(plane)
+    d = np.zeros((0, 3)) if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    nf, npl, nl = len(free), len(plane), len(line)
     k = np.arange(3)
     t1, t2 = tangent_frames(n)
     var = 3 * nf + 2 * np.arange(npl)[:, None] + np.arange(2)  # (np, 2)
     rows = np.concatenate([(3 * free[:, None] + k).ravel(),
-                           np.repeat(3 * plane[:, None] + k, 2, axis=1).ravel()])  # (point, coord, tangent)
-    cols = np.concatenate([np.arange(3 * nf), np.broadcast_to(var[:, None, :], (npl, 3, 2)).ravel()])
-    vals = np.concatenate([np.ones(3 * nf), np.stack([t1, t2], axis=2).ravel()])
-    B = sp.csr_matrix((vals, (rows, cols)), shape=(P.size, 3 * nf + 2 * npl))
+                           np.repeat(3 * plane[:, None] + k, 2, axis=1).ravel(),  # (point, coord, tangent)
+                           (3 * line[:, None] + k).ravel()])
+    cols = np.concatenate([np.arange(3 * nf), np.broadcast_to(var[:, None, :], (npl, 3, 2)).ravel(),
+                           np.repeat(3 * nf + 2 * npl + np.arange(nl), 3)])
+    vals = np.concatenate([np.ones(3 * nf), np.stack([t1, t2], axis=2).ravel(), d.ravel()])
+    B = sp.csr_matrix((vals, (rows, cols)), shape=(P.size, 3 * nf + 2 * npl + nl))
     c = P.ravel().copy()
     c[(3 * free[:, None] + k).ravel()] = 0.0
-    return B, c, np.concatenate([P[free].ravel(), np.zeros(2 * npl)])
+    return B, c, np.concatenate([P[free].ravel(), np.zeros(2 * npl + nl)])
 
 
 def chi(D, eps):

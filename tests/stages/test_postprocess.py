@@ -457,6 +457,30 @@ def test_a_fold_of_boundary_points_only_goes_to_the_slides_early(box, monkeypatc
     assert rounds_used == [30]
 
 
+def test_feature_points_slide_along_their_edge(box, monkeypatch):
+    """A point of a box edge pushed 1.5 cells along it folds a hex corner; the slide that releases the
+    fold moves the edge's points along the edge, not off it in the tangent plane of a face beside it
+    (where, on a knife edge, the projection could not take them back without flattening a hex). The
+    slid positions are checked before any projection (which would put them back on the edge anyway)."""
+    import stages.fold_release as fr
+    from stages.postprocess import _input_feature_edges
+
+    m, X, F = box
+    monkeypatch.setattr(fr, "_project_where_valid", lambda P, H, ids, target, **_: P)
+    E = _input_feature_edges(X, F, np.cos(np.radians(45.0)))
+    P = m.P.copy()
+    on_edge = np.isclose(P[:, 2], P[:, 2].max()) & np.isclose(P[:, 1], P[:, 1].min())
+    edge = np.flatnonzero(on_edge & (P[:, 0] > 0.1) & (P[:, 0] < 0.9))
+    v = edge[np.argmin(np.abs(P[edge, 0] - 0.4))]
+    P[v, 0] += 0.3
+    off_edge = {}
+    for along in (True, False):
+        P1, n_slid = fr.release_boundary_folds(P, m.H, X, F, E, rounds=30, iterations=200, along_features=along)
+        assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
+        off_edge[along] = np.abs(P1[on_edge][:, 1:] - P[on_edge][:, 1:]).max()
+    assert off_edge[True] < 1e-12 and off_edge[False] > 1e-3
+
+
 @pytest.mark.slow
 def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_dir, tmp_path):
     """hexme_s16o_torus (deterministic tetgen tet mesh, ~1 500 hexes asked): polycube corners land on its

@@ -171,6 +171,10 @@ def test_projector_sends_each_kind_to_its_elements():
     assert C.shape == (0, 3) and face.shape == (0,)
     assert np.allclose(proj.feature_squared_distances(Z[:1]), [1.25])  # 0.5^2 + 1^2 to the edge y = z = 0
     assert np.isinf(SurfaceProjector(X, np.array([[0, 1, 2]])).feature_squared_distances(Z[:1])).all()
+    two = SurfaceProjector(X, np.array([[0, 1, 2]]), np.array([[0, 1], [2, 0]]))  # the edges x and y = 0
+    assert np.allclose(two.feature_directions(np.array([[1.5, 0.2, 0.0], [0.1, 1.5, 0.3]])),
+                       [[1, 0, 0], [0, -1, 0]])
+    assert np.allclose(SurfaceProjector(X, np.array([[0, 1, 2]])).feature_directions(Z[:1]), 0.0)
 
 
 @pytest.mark.parametrize("n", [1, 2])

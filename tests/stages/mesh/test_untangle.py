@@ -197,3 +197,18 @@ def test_compiled_energy_is_the_formula_on_folded_and_valid_tets():
         fd = (U.energy_and_gradient(x + step, T, G, w, eps, theta)[0]
               - U.energy_and_gradient(x - step, T, G, w, eps, theta)[0]) / (2 * h)
         assert fd == pytest.approx(g[k], rel=1e-5, abs=1e-6 * np.abs(g).max())
+
+
+def test_sliding_selection_moves_points_freely_in_planes_and_on_lines():
+    P = np.arange(12, dtype=np.float64).reshape(4, 3)  # point 3 stays fixed
+    d = np.array([[0.6, 0.8, 0.0]])
+    B, c, z0 = U.sliding_selection(P, [0], [1], np.array([[0.0, 0.0, 1.0]]), [2], d)
+    assert B.shape == (12, 3 + 2 + 1) and np.allclose(B @ z0 + c, P.ravel())
+    z = z0.copy()
+    z[:3] += 1.0
+    z[3:5] = [0.3, -0.4]
+    z[5] = 2.0
+    X = (B @ z + c).reshape(4, 3)
+    assert np.allclose(X[0], P[0] + 1.0)
+    assert np.isclose(X[1, 2], P[1, 2]) and np.isclose(np.linalg.norm(X[1] - P[1]), 0.5)  # in its plane
+    assert np.allclose(X[2], P[2] + 2.0 * d[0]) and np.allclose(X[3], P[3])
