@@ -29,7 +29,7 @@ from .mesh.simplices import face_normals
 
 def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, rounds: int = 30,
                            iterations: int = 300, slides: int = 4, proximal: float = 10.0, stuck_rounds: int = 6,
-                           max_slide: float = 4.0, along_features: bool = True, projector=None):
+                           max_slide: float = 4.0, along_edges=None, projector=None):
     """Untangle the hex mesh (P, H) with its boundary fixed, then slide boundary points where that is not enough.
 
     Parameters
@@ -49,11 +49,12 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         no result and ends the slides. The slides of the benchmark's tangled polycube meshes move
         points 2.3 edges at most; one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88
         points 12 edges off the surface (Hausdorff 15 % of the bbox diagonal) and called it untangled.
-    along_features : bool, points on a feature edge slide along it (one variable each) and points at a
-        feature corner stay, instead of sliding in the tangent plane of their closest face, from which
-        the projection cannot always take them back (it is skipped where it would flatten a hex): on
-        hexme_n10o's 29-38° convex rim such slides moved the hex surface off the knife edge (the raw
-        mesh 0.89 % of the bbox diagonal from the input, 1.61 % after the slide; along it, 1.30 %).
+    along_edges : (m, 2) int, optional, feature edges (knife edges: convex and sharper than a right
+        angle, :func:`knife_edges`) whose sliding points move along their edge, one variable each,
+        instead of in the tangent plane of their closest face, from which the projection cannot always
+        take them back (it is skipped where it would flatten a hex, and on a knife edge that is where it
+        is needed): on hexme_n10o's 29-38° convex rim such slides moved the hex surface off the rim (the
+        raw mesh 0.89 % of the bbox diagonal from the input, 1.61 % after the slide; along it, 1.30 %).
         When folds remain, the tangent-plane slide is tried too and kept if it leaves fewer.
     projector : SurfaceProjector, optional, of (X, F, feature_edges) when the caller has one (its AABB
         trees are then not built again).
@@ -92,8 +93,7 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
 
     def slide_passes(along):
         """The slid state with the fewest folds (None when no slide beat the fixed boundary), its count
-        and its slid points; feature points slide along their edge, and feature corners stay, when
-        ``along``."""
+        and its slid points; the points on a knife edge slide along it when ``along``."""
         folded = sj1 <= 0
         best, best_bad, best_slide, Pk = None, n_bad, None, P1
         for _ in range(slides):
@@ -106,9 +106,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
             moving[interior] = True
             T, G, w = ut.hex_corner_tets(H[moving[H].any(axis=1)], edge=edge)
             point_weight = np.bincount(T.ravel(), weights=np.repeat(w / 4.0, 4), minlength=len(P))
-            # along: feature points move on their edge, feature corners stay
-            on_line = ids[kind[ids] == 1] if along else ids[:0]
-            in_plane = ids[kind[ids] == 0] if along else ids
+            on_line = ids[on_knife[ids]] if along else ids[:0]
+            in_plane = np.setdiff1d(ids, on_line)
             _, face = projector.closest_faces(Pk[in_plane])
             B, c, z0 = ut.sliding_selection(Pk, interior, in_plane, N[face], on_line,
                                             projector.feature_directions(Pk[on_line]))
@@ -133,9 +132,13 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
             folded |= scaled_jacobian(Pk, H) <= 0
         return best, best_bad, best_slide
 
-    best, best_bad, best_slide = slide_passes(along_features)
-    if along_features and best_bad > 0 and np.any(kind == 1):
-        # held on their edges, the feature points may leave folds that sliding off them releases
+    on_knife = np.zeros(len(P), dtype=bool)
+    if along_edges is not None and len(along_edges) and len(projector.E):
+        knife = np.isin(_edge_keys(projector.E), _edge_keys(along_edges))
+        on_knife[on_surface] = (kind[on_surface] == 1) & knife[projector.closest_feature_edges(P1[on_surface])]
+    best, best_bad, best_slide = slide_passes(on_knife.any())
+    if on_knife.any() and best_bad > 0:
+        # held on their edges, the knife-edge points may leave folds that sliding off them releases
         other = slide_passes(False)
         if other[0] is not None and other[1] < best_bad:
             best, best_bad, best_slide = other
@@ -143,6 +146,38 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         return P1, 0
     return _project_where_valid(best, H, best_slide, project(best, best_slide)), len(best_slide)
 
+
+
+#: interior angle (degrees) below which a convex feature edge is a knife edge, whose points the fold
+#: release slides along it. Below a right angle would take the facets of tessellated 90° CAD edges
+#: (hexme_i05o_m5: 227 edges at 90°, 14 at 100°, none at 120° between their normals); holding those on
+#: their edges cost i05o's grid mesh min SJ 0.500 -> 0.161 in the bench. hexme_n10o's rim, where the
+#: tangent-plane slides lost its hex points, is 28.6-38.4° over most of its length
+KNIFE_ANGLE_DEG = 60.0
+
+
+def knife_edges(X, F, E):
+    """The edges ``E`` (of the closed, outward surface (X, F)) that are knife edges: convex, with an
+    interior angle below :data:`KNIFE_ANGLE_DEG`."""
+    from .mesh import adjacency
+    from .mesh.simplices import face_normals as normals
+
+    E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
+    emap = adjacency.edge_map(F)
+    E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
+    row = np.searchsorted(_edge_keys(emap.E), _edge_keys(E))
+    f0, f1 = E2F[row, 0], np.maximum(E2F[row, 1], 0)
+    N, _ = normals(X, F)
+    apart = np.einsum("ij,ij->i", N[f0], N[f1]) < -np.cos(np.radians(KNIFE_ANGLE_DEG))
+    third = np.asarray(F, dtype=np.int64)[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
+    convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
+    return E[apart & convex]
+
+
+def _edge_keys(E):
+    """int64 keys of undirected edges."""
+    E = np.sort(np.asarray(E, dtype=np.int64).reshape(-1, 2), axis=1)
+    return E[:, 0] * (np.int64(1) << 32) + E[:, 1]
 
 def relax_slid_surface(P, H, moved, projector, *, sweeps: int = 10, step: float = 0.5, rings: int = 1):
     """Tangential Laplacian sweeps of the boundary points ``moved`` by a slide and of ``rings`` quad rings

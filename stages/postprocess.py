@@ -46,7 +46,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from .fold_release import relax_slid_surface, release_boundary_folds
+from .fold_release import knife_edges, relax_slid_surface, release_boundary_folds
 from .mesh import adjacency, checks, hexmesh
 from .mesh.errors import StageFailedError
 from .mesh import hex_optimize as opt
@@ -60,7 +60,7 @@ from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 40
+VERSION = 41
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ def postprocess(
     fit_sweeps: int = 40,
     slide_rings: int = 3,
     slide_pull: float = 10.0,
-    slide_along_features: bool = True,
+    slide_along_knife_edges: bool = True,
     relax_sweeps: int = 10,
     capture: bool = False,
     project: bool = True,
@@ -275,13 +275,14 @@ def postprocess(
         retract the boundary from protrusions, uncovering input surface: Hausdorff 5.7 % of the bbox
         diagonal on the kitten (2.5 % with the default pull), 7.6 % on hexme_i03o_m3 (2.3 %), at the
         price of a lower minimum scaled Jacobian on some models.
-    slide_along_features : bool
-        Sliding boundary points on a sharp feature edge of the input move along that edge (else in the
-        tangent plane of their closest face, which takes them off the edge); when that leaves folds,
-        the tangent-plane slide is tried too and kept if it leaves fewer. Why: on hexme_n10o's knife
-        edge (a convex rim of 29-38°) the tangent-plane slide moved the hex surface off the rim, from
-        0.89 % of the bbox diagonal in the raw mesh to 1.61 %; along it, 1.30 %, and the finished mesh
-        went from min SJ 0.051 / Hausdorff 1.61 % to 0.411 / 1.46 %.
+    slide_along_knife_edges : bool
+        Sliding boundary points on a knife edge of the input (convex, interior angle below 60°) move
+        along that edge, else in the tangent plane of their closest face, which takes them off it;
+        when that leaves folds, the tangent-plane slide is tried too and kept if it leaves fewer
+        (:func:`stages.fold_release.knife_edges`). Why: on hexme_n10o's rim (29-38°) the tangent-plane
+        slide moved the hex surface off the edge, from 0.89 % of the bbox diagonal in a raw mesh to
+        1.61 %; along it, 1.30 %, and the finished mesh went from min SJ 0.051 / Hausdorff 1.61 % to
+        0.411 / 1.46 %.
     relax_sweeps : int
         When the fold release slid boundary points, the candidates are finished twice: from the slid
         state, and from it with the slid surface relaxed by this many tangential Laplacian sweeps,
@@ -339,10 +340,10 @@ def postprocess(
     feat_E = _input_feature_edges(X, F, cos_feat)
     projector = SurfaceProjector(X, F, feat_E)
     if released:  # P comes back untangled with the boundary fixed (and slid where that was not enough)
+        knives = knife_edges(X, F, feat_E) if slide_along_knife_edges else None
         P, n_slid = release_boundary_folds(P, H, X, F, feat_E, rings=slide_rings, rounds=untangle_rounds,
                                            iterations=untangle_iterations, proximal=slide_pull,
-                                           along_features=slide_along_features,
-                                           projector=projector)
+                                           along_edges=knives, projector=projector)
     options = dict(smoothing=smoothing, smoothing_iterations=smoothing_iterations, smoothing_step=smoothing_step,
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,

@@ -69,12 +69,18 @@ class SurfaceProjector:
             return np.full(len(points), np.inf)
         return self._edges.squared_distance(self.X, self.E, points)[0]
 
-    def feature_directions(self, points):
-        """(n, 3) unit directions of the feature edges closest to ``points`` (zeros when there are none)."""
+    def closest_feature_edges(self, points):
+        """(n,) index into ``E`` of the feature edge closest to each point (-1 when there are none)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if self._edges is None or not len(points):
-            return np.zeros_like(points)
-        edge = self._edges.squared_distance(self.X, self.E, points)[1]
+            return np.full(len(points), -1, dtype=np.int64)
+        return np.asarray(self._edges.squared_distance(self.X, self.E, points)[1], dtype=np.int64)
+
+    def feature_directions(self, points):
+        """(n, 3) unit directions of the feature edges closest to ``points`` (zeros when there are none)."""
+        edge = self.closest_feature_edges(points)
+        if not len(edge) or edge[0] < 0:
+            return np.zeros((len(edge), 3))
         d = self.X[self.E[edge, 1]] - self.X[self.E[edge, 0]]
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 

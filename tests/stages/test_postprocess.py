@@ -457,29 +457,52 @@ def test_a_fold_of_boundary_points_only_goes_to_the_slides_early(box, monkeypatc
     assert rounds_used == [30]
 
 
-def test_feature_points_slide_along_their_edge(box, monkeypatch):
-    """A point of a box edge pushed 1.5 cells along it folds a hex corner; the slide that releases the
-    fold moves the edge's points along the edge, not off it in the tangent plane of a face beside it
-    (where, on a knife edge, the projection could not take them back without flattening a hex). The
-    slid positions are checked before any projection (which would put them back on the edge anyway)."""
+def test_points_on_the_given_edges_slide_along_them(box, monkeypatch):
+    """A point of a box edge pushed 1.5 cells along it folds a hex corner; with the box's edges as
+    ``along_edges`` the slide that releases the fold moves the edge's points along the edge, not off it
+    in the tangent plane of a face beside it (from where, on a knife edge, the projection may not take
+    them back). The slid positions are checked before any projection (which would put them back on the
+    edge anyway); the box corners, not on one edge, slide in a plane either way."""
     import stages.fold_release as fr
     from stages.postprocess import _input_feature_edges
 
     m, X, F = box
     monkeypatch.setattr(fr, "_project_where_valid", lambda P, H, ids, target, **_: P)
     E = _input_feature_edges(X, F, np.cos(np.radians(45.0)))
+    assert len(fr.knife_edges(X, F, E)) == 0  # right angles: the postprocess would not pass them
     P = m.P.copy()
-    on_edge = np.isclose(P[:, 2], P[:, 2].max()) & np.isclose(P[:, 1], P[:, 1].min())
+    on_edge = (np.isclose(P[:, 2], P[:, 2].max()) & np.isclose(P[:, 1], P[:, 1].min())
+               & (P[:, 0] > 0.05) & (P[:, 0] < 0.95))
     edge = np.flatnonzero(on_edge & (P[:, 0] > 0.1) & (P[:, 0] < 0.9))
     v = edge[np.argmin(np.abs(P[edge, 0] - 0.4))]
     P[v, 0] += 0.3
     off_edge = {}
-    for along in (True, False):
-        P1, n_slid = fr.release_boundary_folds(P, m.H, X, F, E, rounds=30, iterations=200, along_features=along)
+    for along in (E, None):
+        P1, n_slid = fr.release_boundary_folds(P, m.H, X, F, E, rounds=30, iterations=200, along_edges=along)
         assert n_slid > 0 and (scaled_jacobian(P1, m.H) > 0).all()
-        off_edge[along] = np.abs(P1[on_edge][:, 1:] - P[on_edge][:, 1:]).max()
-    assert off_edge[True] < 1e-12 and off_edge[False] > 1e-3
+        off_edge[along is None] = np.abs(P1[on_edge][:, 1:] - P[on_edge][:, 1:]).max()
+    assert off_edge[False] < 1e-12 and off_edge[True] > 1e-3
 
+
+def test_knife_edges_are_the_convex_edges_sharper_than_60_degrees():
+    """A prism over a triangle of angles 30, 75 and 75 degrees: its knife edge is the one at the 30
+    degree apex (75 is above the knife angle, the caps meet the sides at 90); turned inside out, every
+    edge is concave and none is a knife."""
+    import trimesh
+
+    from stages.fold_release import knife_edges
+    from stages.postprocess import _input_feature_edges
+
+    half = np.tan(np.radians(15.0))
+    tri = np.array([[0.0, 0.0], [1.0, -half], [1.0, half]])  # the apex at the origin
+    pts = np.vstack([np.c_[tri, np.zeros(3)], np.c_[tri, np.ones(3)]])
+    hull = trimesh.convex.convex_hull(pts)
+    X, F = np.asarray(hull.vertices), np.asarray(hull.faces)
+    E = _input_feature_edges(X, F, np.cos(np.radians(45.0)))
+    K = knife_edges(X, F, E)
+    assert len(E) == 9 and len(K) == 1
+    assert np.allclose(X[K[0]][:, :2], 0.0)  # the apex edge
+    assert len(knife_edges(X, F[:, ::-1], E)) == 0
 
 @pytest.mark.slow
 def test_released_feature_points_open_polycube_corners_on_a_smooth_rim(surfaces_dir, tmp_path):
