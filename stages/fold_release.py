@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import hexmesh
+from .mesh import adjacency, hexmesh
 from .mesh.adjacency import grow_vertices
 from .mesh import untangle as ut
 from .mesh.hex_quality import CORNER_NEIGHBOURS, corner_jacobians, scaled_jacobian
@@ -49,8 +49,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
         no result and ends the slides. The slides of the benchmark's tangled polycube meshes move
         points 2.3 edges at most; one of cinolib_torus, on 3 nearly flat hexes (SJ -5e-7), flung 88
         points 12 edges off the surface (Hausdorff 15 % of the bbox diagonal) and called it untangled.
-    along_edges : (m, 2) int, optional, feature edges (knife edges: convex and sharper than a right
-        angle, :func:`knife_edges`) whose sliding points move along their edge, one variable each,
+    along_edges : (m, 2) int, optional, feature edges (the knife edges, :func:`knife_edges`) whose
+        sliding points move along their edge, one variable each,
         instead of in the tangent plane of their closest face, from which the projection cannot always
         take them back (it is skipped where it would flatten a hex, and on a knife edge that is where it
         is needed): on hexme_n10o's 29-38° convex rim such slides moved the hex surface off the rim (the
@@ -147,7 +147,6 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
     return _project_where_valid(best, H, best_slide, project(best, best_slide)), len(best_slide)
 
 
-
 #: interior angle (degrees) below which a convex feature edge is a knife edge, whose points the fold
 #: release slides along it. Below a right angle would take the facets of tessellated 90° CAD edges
 #: (hexme_i05o_m5: 227 edges at 90°, 14 at 100°, none at 120° between their normals); holding those on
@@ -159,15 +158,12 @@ KNIFE_ANGLE_DEG = 60.0
 def knife_edges(X, F, E):
     """The edges ``E`` (of the closed, outward surface (X, F)) that are knife edges: convex, with an
     interior angle below :data:`KNIFE_ANGLE_DEG`."""
-    from .mesh import adjacency
-    from .mesh.simplices import face_normals as normals
-
     E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
     emap = adjacency.edge_map(F)
     E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
     row = np.searchsorted(_edge_keys(emap.E), _edge_keys(E))
     f0, f1 = E2F[row, 0], np.maximum(E2F[row, 1], 0)
-    N, _ = normals(X, F)
+    N, _ = face_normals(X, F)
     apart = np.einsum("ij,ij->i", N[f0], N[f1]) < -np.cos(np.radians(KNIFE_ANGLE_DEG))
     third = np.asarray(F, dtype=np.int64)[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
     convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
@@ -178,6 +174,7 @@ def _edge_keys(E):
     """int64 keys of undirected edges."""
     E = np.sort(np.asarray(E, dtype=np.int64).reshape(-1, 2), axis=1)
     return E[:, 0] * (np.int64(1) << 32) + E[:, 1]
+
 
 def relax_slid_surface(P, H, moved, projector, *, sweeps: int = 10, step: float = 0.5, rings: int = 1):
     """Tangential Laplacian sweeps of the boundary points ``moved`` by a slide and of ``rings`` quad rings

@@ -282,7 +282,7 @@ def postprocess(
         (:func:`stages.fold_release.knife_edges`). Why: on hexme_n10o's rim (29-38°) the tangent-plane
         slide moved the hex surface off the edge, from 0.89 % of the bbox diagonal in a raw mesh to
         1.61 %; along it, 1.30 %, and the finished mesh went from min SJ 0.051 / Hausdorff 1.61 % to
-        0.411 / 1.46 %.
+        0.344 / 1.57 % (see the README for two more raw meshes).
     relax_sweeps : int
         When the fold release slid boundary points, the candidates are finished twice: from the slid
         state, and from it with the slid surface relaxed by this many tangential Laplacian sweeps,
