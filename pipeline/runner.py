@@ -336,7 +336,6 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             winners, losers = (fine_grid, row), (coarse_grid, coarse)
         else:
             winners, losers = (coarse_grid, coarse), finer_rows
-        if not finer_wins:
             config = {**config, registry.FALLBACK.name: coarse_params}
         kept = {id(r): dataclasses.replace(r, folder=keep_in_main(r.name, r.folder)) for r in winners}
         finer_info["finer_grid.kept"] = "finer" if finer_wins else "coarser"

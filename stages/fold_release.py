@@ -134,7 +134,8 @@ def release_boundary_folds(P, H, X, F, feature_edges=None, *, rings: int = 3, ro
 
     on_knife = np.zeros(len(P), dtype=bool)
     if along_edges is not None and len(along_edges) and len(projector.E):
-        knife = np.isin(_edge_keys(projector.E), _edge_keys(along_edges))
+        n = len(projector.X)
+        knife = np.isin(adjacency.edge_keys(projector.E, n), adjacency.edge_keys(along_edges, n))
         on_knife[on_surface] = (kind[on_surface] == 1) & knife[projector.closest_feature_edges(P1[on_surface])]
     best, best_bad, best_slide = slide_passes(on_knife.any())
     if on_knife.any() and best_bad > 0:
@@ -161,19 +162,13 @@ def knife_edges(X, F, E):
     E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
     emap = adjacency.edge_map(F)
     E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
-    row = np.searchsorted(_edge_keys(emap.E), _edge_keys(E))
+    row = np.searchsorted(adjacency.edge_keys(emap.E, len(X)), adjacency.edge_keys(E, len(X)))
     f0, f1 = E2F[row, 0], np.maximum(E2F[row, 1], 0)
     N, _ = face_normals(X, F)
     apart = np.einsum("ij,ij->i", N[f0], N[f1]) < -np.cos(np.radians(KNIFE_ANGLE_DEG))
     third = np.asarray(F, dtype=np.int64)[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
     convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
     return E[apart & convex]
-
-
-def _edge_keys(E):
-    """int64 keys of undirected edges."""
-    E = np.sort(np.asarray(E, dtype=np.int64).reshape(-1, 2), axis=1)
-    return E[:, 0] * (np.int64(1) << 32) + E[:, 1]
 
 
 def relax_slid_surface(P, H, moved, projector, *, sweeps: int = 10, step: float = 0.5, rings: int = 1):

@@ -27,6 +27,13 @@ class EdgeMap:
     edge_count: np.ndarray
 
 
+def edge_keys(E, n):
+    """(k,) int64 keys ``a * n + b`` of the undirected edges ``E`` (k, 2) with a < b, n > every vertex id:
+    equal for the same edge either way round, so edge sets compare with np.isin / np.unique."""
+    E = np.sort(np.asarray(E, dtype=np.int64).reshape(-1, 2), axis=1)
+    return E[:, 0] * n + E[:, 1]
+
+
 def directed_edges(F):
     """(3 nF, 2) directed half-edges, row 3 f + j = (F[f, j], F[f, (j+1)%3])."""
     F = np.asarray(F)

@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import labels, union_find
-from .adjacency import directed_edges
+from .adjacency import directed_edges, edge_keys
 from .errors import first
 
 #: the 6 edges of a tet as pairs of local vertex indices
@@ -131,11 +131,6 @@ def flat_tets(nX, T, F, L):
     return flat_in_parametrisation(class_variables(nX, F, L)[np.asarray(T)])
 
 
-def _keys(E, n):
-    E = np.sort(np.asarray(E, dtype=np.int64), axis=1)
-    return E[:, 0] * n + E[:, 1]
-
-
 def tied_edges(nX, T, F, L):
     """Tied edges of all three axes.
 
@@ -149,8 +144,8 @@ def tied_edges(nX, T, F, L):
     for d in (2, 1, 0):  # reversed so the smallest axis wins
         cls = plane_classes(nX, F, L, d)
         same = (cls[TE[:, 0]] >= 0) & (cls[TE[:, 0]] == cls[TE[:, 1]])
-        chart_keys = np.unique(_keys(directed_edges(F[labels.axis(L) == d]), nX))
-        in_chart = np.isin(_keys(TE, nX), chart_keys)
+        chart_keys = np.unique(edge_keys(directed_edges(F[labels.axis(L) == d]), nX))
+        in_chart = np.isin(edge_keys(TE, nX), chart_keys)
         tied_axis[same & ~in_chart] = d
     keep = tied_axis >= 0
     return TE[keep].astype(np.int32), tied_axis[keep]
@@ -158,7 +153,7 @@ def tied_edges(nX, T, F, L):
 
 def _independent(T, keys_req, n):
     """Subset of requested edges (sorted keys) such that no tet holds two of them; never empty."""
-    tk = _keys(T[:, TET_EDGE_PAIRS].reshape(-1, 2), n).reshape(-1, 6)
+    tk = edge_keys(T[:, TET_EDGE_PAIRS].reshape(-1, 2), n).reshape(-1, 6)
     pos = np.searchsorted(keys_req, tk)
     hit = keys_req[np.minimum(pos, len(keys_req) - 1)] == tk
     rank = np.where(hit, pos, len(keys_req))
@@ -178,7 +173,7 @@ def _split_once(X, T, F, L, attributes, keys_sel):
 
     def split(S, pairs, extra=None):
         k = len(pairs)
-        sk = _keys(S[:, pairs].reshape(-1, 2), n).reshape(len(S), k)
+        sk = edge_keys(S[:, pairs].reshape(-1, 2), n).reshape(len(S), k)
         pos = np.searchsorted(keys_sel, sk)
         hit = keys_sel[np.minimum(pos, len(keys_sel) - 1)] == sk
         rows = np.flatnonzero(hit.any(axis=1))
@@ -221,15 +216,15 @@ def split_edges(X, T, F, L, E, *, attributes=()) -> SplitResult:
     attributes = tuple(np.asarray(A, dtype=np.float64) for A in attributes)
     todo = np.asarray(E, dtype=np.int64).reshape(-1, 2)
     if len(todo):
-        tet_keys = np.unique(_keys(T[:, TET_EDGE_PAIRS].reshape(-1, 2), len(X)))
-        bad = ~np.isin(_keys(todo, len(X)), tet_keys)
+        tet_keys = np.unique(edge_keys(T[:, TET_EDGE_PAIRS].reshape(-1, 2), len(X)))
+        bad = ~np.isin(edge_keys(todo, len(X)), tet_keys)
         if bad.any():
             raise ValueError(f"E has {int(bad.sum())} pairs that are not tet edges (first: {first(todo[bad])}).")
     rounds = 0
     n_split = 0
     while len(todo):
         n = len(X)
-        keys = np.unique(_keys(todo, n))
+        keys = np.unique(edge_keys(todo, n))
         sel = _independent(T, keys, n)
         X, T, F, L, attributes = _split_once(X, T, F, L, attributes, sel)
         rest = keys[~np.isin(keys, sel)]
@@ -263,7 +258,7 @@ def split_tied_edges(X, T, F, L, *, attributes=(), max_passes: int = 8) -> Split
 def _chart_edge_keys(F, L, n):
     """Per axis, sorted unique keys of the edges of the axis-d boundary triangles."""
     ax = labels.axis(L)
-    return [np.unique(_keys(directed_edges(F[ax == d]), n)) for d in range(3)]
+    return [np.unique(edge_keys(directed_edges(F[ax == d]), n)) for d in range(3)]
 
 
 def _flat_tet_edges(X, T, F, L, flat):
@@ -280,7 +275,7 @@ def _flat_tet_edges(X, T, F, L, flat):
     V = idx[Tf]  # (k, 4, 3)
     chart_keys = _chart_edge_keys(F, L, n)
     a, b = Tf[:, TET_EDGE_PAIRS[:, 0]], Tf[:, TET_EDGE_PAIRS[:, 1]]  # (k, 6)
-    ek = _keys(np.stack([a.ravel(), b.ravel()], axis=1), n).reshape(k, 6)
+    ek = edge_keys(np.stack([a.ravel(), b.ravel()], axis=1), n).reshape(k, 6)
     on_chart = np.stack([np.isin(ek, chart_keys[d]) for d in range(3)], axis=2)  # (k, 6, 3)
     fresh = 3 * n + np.arange(k * 6 * 3).reshape(k, 6, 3)  # ids no vertex has
     m = np.where(on_chart, idx[a], fresh)  # (k, 6, 3) ids of each candidate midpoint
@@ -423,7 +418,7 @@ def refine_for_polycube(X, T, F, L, *, attributes=(), split_tied: bool = True, s
             Ef = np.stack([Tf[has][np.arange(has.sum()), pick[:, 0]], Tf[has][np.arange(has.sum()), pick[:, 1]]], 1)
             E = np.concatenate([E, Ef]).astype(np.int64)
             no_edge = np.flatnonzero(flat)[~has]
-            n_flat += len(np.unique(_keys(Ef, n))) if len(Ef) else 0
+            n_flat += len(np.unique(edge_keys(Ef, n))) if len(Ef) else 0
         if len(E):
             nxt = split_edges(res.X, res.T, res.F, res.L, E, attributes=res.attributes)
             n_tied += len(tied)
