@@ -252,8 +252,8 @@ class _ProgressHooks:
             from . import registry
 
             self.console.print(f"[yellow]The grid mesh's {info['finer_grid.reason']}[/yellow]; meshing again with "
-                               f"cells {registry.GRID_DISTANCE_REFINEMENT:.2f} x as large "
-                               "(pipeline.grid_distance_refinements = 0 turns this off).")
+                               f"cells {registry.GRID_TARGET_REFINEMENT:.2f} x as large "
+                               "(pipeline.grid_target_refinements = 0 turns this off).")
         elif "finer_grid.error" in info:
             from rich.markup import escape
 
@@ -261,8 +261,11 @@ class _ProgressHooks:
                                "keeping the coarser grid mesh.")
         else:
             other = "coarser" if info["finer_grid.kept"] == "finer" else "finer"
-            self.console.print(f"Kept the {info['finer_grid.kept']} grid mesh; the {other} one (Hausdorff "
-                               f"{100 * info.get('finer_grid.other.hex.hausdorff_rel', float('nan')):.2f} %) is in "
+            nan = float("nan")
+            self.console.print(f"Kept the {info['finer_grid.kept']} grid mesh; the {other} one (min / mean SJ "
+                               f"{info.get('finer_grid.other.hex.min_scaled_jacobian', nan):.3f} / "
+                               f"{info.get('finer_grid.other.hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
+                               f"{100 * info.get('finer_grid.other.hex.hausdorff_rel', nan):.2f} %) is in "
                                f"{info['finer_grid.other_folder']}.")
 
     def alongside(self, n_inverted):

@@ -25,7 +25,7 @@ def _extra_tables():
     from . import io
 
     return {"input": (io.load_input, {}),
-            "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "grid_distance_refinements": (0, 1),
+            "pipeline": (pipeline_options, {"grid_refinements": (0, 4), "grid_target_refinements": (0, 1),
                                             "tet_refinements": (0, 3),
                                             "refine_max_tets": (0, None), "min_polycube_sj": (0.0, 1.0),
                                             "max_polycube_hausdorff": (0.0, None),
@@ -37,7 +37,7 @@ def _extra_tables():
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
-                     grid_distance_refinements: int = 1, tet_refinements: int = 1, refine_max_tets: int = 60000,
+                     grid_target_refinements: int = 1, tet_refinements: int = 1, refine_max_tets: int = 60000,
                      min_polycube_sj: float = 0.05, max_polycube_hausdorff: float = 0.04,
                      compare_grid_below: float = 0.3, compare_grid_mean_below: float = 0.9,
                      compare_grid_hausdorff_above: float = 0.01,
@@ -55,16 +55,18 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         When a stage after the grid mesher fails on its mesh (postprocess: hexes stay inverted in a
         part thinner than a cell), the grid mesher runs again with cells 0.6 x as large, this many
         times at most (``fallback.grid_refinements`` counts them; 0: the run stops there).
-    grid_distance_refinements : int
-        When the run's mesh is a grid mesh that meets the scaled Jacobian targets (``contest_min_sj``,
-        ``contest_mean_sj``) but not the distance one (``contest_hausdorff``), the grid route runs again
-        with 4/3 x the cells (:data:`pipeline.registry.GRID_DISTANCE_REFINEMENT`), and the mesh nearer
-        the targets is kept (as the comparison below scores them; the other one in the ``_other_grid``
-        twins of the gridmesh and postprocess folders, the summary's ``finer_grid.*`` entries). The
-        grid's staircase rounds the features that no grid plane follows by a share of a cell: at three
-        times the polycube's cells hexme_i04o_m4's grid mesh kept 0.446 / 0.915 / 1.51 %, at four 0.400
-        / 0.918 / 0.95 %, while four times for every model cost hexme_n10o's grid route 631 s of
-        postprocess ending in inverted hexes (see the README). 0: no finer grid; at most 1.
+    grid_target_refinements : int
+        When the run's mesh is a grid mesh with no inverted hex that meets the min scaled Jacobian
+        target (``contest_min_sj``) but not the mean one (``contest_mean_sj``) or the distance one
+        (``contest_hausdorff``), the grid route runs again with 4/3 x the cells
+        (:data:`pipeline.registry.GRID_TARGET_REFINEMENT`), and the mesh nearer the targets is kept (as
+        the comparison below scores them; the other one in the ``_other_grid`` twins of the gridmesh and
+        postprocess folders, the summary's ``finer_grid.*`` entries). The grid's staircase rounds the
+        features that no grid plane follows by a share of a cell, and its boundary layer, the hexes
+        below the mean, is a smaller share of a finer mesh: hexme_i04o_m4's grid mesh 0.446 / 0.915 /
+        1.51 % -> 0.400 / 0.918 / 0.95 %, hexme_i05o_m5's 0.500 / 0.899 / 0.92 % -> 0.500 / 0.907 / 0.91 %.
+        A min miss does not ask for it: the finer grid mesh's minimum was lower on hexme_i04o_m4 and
+        cinolib_bunny (see the README). 0: no finer grid; at most 1.
     tet_refinements : int
         When polycube, voxelize or mapback fails, the run starts again from a tet mesh with edges half
         as long, this many times at most, before the grid fallback (``pipeline.tet_refinements`` in the

@@ -100,9 +100,9 @@ RAW_INVERTED = "mapback.n_inverted"
 #: cell size of a refined grid mesh, relative to the one a later stage failed on
 GRID_REFINEMENT = 0.6
 
-#: cell size of the finer grid mesh made when the grid mesh misses the distance target only (4/3 x the
-#: cells; ``pipeline.grid_distance_refinements``), relative to its own
-GRID_DISTANCE_REFINEMENT = 0.75 ** (1.0 / 3.0)
+#: cell size of the finer grid mesh made when the grid mesh misses the mean SJ or the distance target only
+#: (4/3 x the cells; ``pipeline.grid_target_refinements``), relative to its own
+GRID_TARGET_REFINEMENT = 0.75 ** (1.0 / 3.0)
 
 #: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
 REFINED_PARAMS = ("size", "target_count")
@@ -115,7 +115,8 @@ SIZE_PARAMS = REFINED_PARAMS + ("min_count",)
 def refine_fallback(params: dict, metrics: dict, factor: float = GRID_REFINEMENT) -> dict:
     """Parameters of :data:`FALLBACK` for a mesh with cells ``factor`` x as large as the one whose
     ``metrics`` are given (a stage after it failed on that mesh: parts thinner than a cell fold there;
-    or, :data:`GRID_DISTANCE_REFINEMENT`, its staircase rounds the input's features too far)."""
+    or, :data:`GRID_TARGET_REFINEMENT`, its staircase rounds the input's features too far or its boundary
+    layer pulls the mean down)."""
     return dict(params, size=factor * float(metrics["gridmesh.size"]), target_count=0)
 
 

@@ -347,7 +347,7 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
             text += f" (the finer one failed: <code>{_e(finer['finer_grid.error'])}</code>)."
         else:
             text += (f", the other one is in <code>{_e(finer.get('finer_grid.other_folder', ''))}</code> "
-                     "(<code>pipeline.grid_distance_refinements = 0</code> keeps the first grid mesh).")
+                     "(<code>pipeline.grid_target_refinements = 0</code> keeps the first grid mesh).")
     refined = reports.read_tet_refinement(out)
     if refined:
         text += (f"<br>The tet mesh was refined {int(refined['pipeline.tet_refinements'])} time(s) (edges "

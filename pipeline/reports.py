@@ -63,8 +63,8 @@ def runner_up_folder(folder) -> Path:
 
 
 #: suffix of the folders that keep the other one of two grid meshes of different cell sizes, made when the
-#: grid mesh missed the distance target only (``pipeline.grid_distance_refinements``): its gridmesh and
-#: its postprocess folder (``07_gridmesh_other_grid``, ``08_postprocess_other_grid``)
+#: grid mesh missed the mean SJ or the distance target only (``pipeline.grid_target_refinements``): its
+#: gridmesh and its postprocess folder (``07_gridmesh_other_grid``, ``08_postprocess_other_grid``)
 OTHER_GRID = "_other_grid"
 
 
@@ -87,8 +87,9 @@ def read_contest(out) -> dict:
 
 def read_finer_grid(out) -> dict:
     """The ``finer_grid.*`` entries of a run folder's ``summary.json``: empty unless its grid mesh was made
-    again finer for the distance target (``finer_grid.kept`` "finer" or "coarser", ``finer_grid.reason``,
-    ``finer_grid.other_folder``, ``finer_grid.other.<metric>``, or ``finer_grid.error``)."""
+    again finer for the mean SJ or the distance target (``finer_grid.kept`` "finer" or "coarser",
+    ``finer_grid.reason``, ``finer_grid.other_folder``, ``finer_grid.other.<metric>``, or
+    ``finer_grid.error``)."""
     return _summary_entries(out, "finer_grid.kept", "finer_grid.")
 
 

@@ -115,9 +115,9 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     :func:`reports.runner_up_folder`). When the polycube route's raw mesh has
     inverted hexes, the grid route runs alongside its postprocess in a child process
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
-    When the run's mesh is a grid mesh that misses the distance target only, the grid route runs again
-    with finer cells (``config["pipeline"]["grid_distance_refinements"]``) and the mesh nearer the targets
-    is kept, the other one in the :data:`reports.OTHER_GRID` twins; ``hooks.finer_grid(info)`` is told.
+    When the run's mesh is a grid mesh that meets the min SJ target but misses the mean SJ or the distance
+    one, the grid route runs again with finer cells (``config["pipeline"]["grid_target_refinements"]``)
+    and the mesh nearer the targets is kept, the other one in the :data:`reports.OTHER_GRID` twins; ``hooks.finer_grid(info)`` is told.
     """
     hooks = hooks or _NoHooks()
     prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
@@ -249,7 +249,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
     refinements_left = config["pipeline"]["grid_refinements"]
     contest = None  # the polycube mesh's row while the grid route runs to be compared with it
     contest_info: dict = {}  # the summary's contest.* entries
-    distance_refinements_left = config["pipeline"]["grid_distance_refinements"]
+    target_refinements_left = config["pipeline"]["grid_target_refinements"]
     coarser = None  # (gridmesh row, its parameters, postprocess row, rows before) while a finer grid mesh is made
     finer_info: dict = {}  # the summary's finer_grid.* entries
 
@@ -302,20 +302,21 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         hooks.end(kept)
 
     def finer_grid_chain():
-        """The grid route's chain with :data:`registry.GRID_DISTANCE_REFINEMENT` x the cell size, when the
-        run's mesh, just filed, is a grid mesh that misses the distance target only and
-        ``pipeline.grid_distance_refinements`` allows it (the coarser mesh is held aside); else None."""
-        nonlocal config, coarser, distance_refinements_left
+        """The grid route's chain with :data:`registry.GRID_TARGET_REFINEMENT` x the cell size, when the
+        run's mesh, just filed, is a grid mesh that :func:`_finer_grid_reason` finds short of a target a
+        finer grid comes nearer and ``pipeline.grid_target_refinements`` allows it (the coarser mesh is
+        held aside); else None."""
+        nonlocal config, coarser, target_refinements_left
         kept = rows[-1]
-        reason = _distance_miss(kept.metrics, config["pipeline"])
-        if (fallback is None or coarser is not None or distance_refinements_left <= 0 or not reason
+        reason = _finer_grid_reason(kept.metrics, config["pipeline"])
+        if (fallback is None or coarser is not None or target_refinements_left <= 0 or not reason
                 or kept.name not in registry.FALLBACK_AFTER or registry.FALLBACK.name not in runnable):
             return None
-        distance_refinements_left -= 1
+        target_refinements_left -= 1
         grid = next(r for r in reversed(rows) if r.name == registry.FALLBACK.name)
         coarser = (grid, config[registry.FALLBACK.name], kept, len(rows))
         finer = registry.refine_fallback(config[registry.FALLBACK.name], grid.metrics,
-                                         factor=registry.GRID_DISTANCE_REFINEMENT)
+                                         factor=registry.GRID_TARGET_REFINEMENT)
         config = {**config, registry.FALLBACK.name: finer}
         finer_info["finer_grid.reason"] = reason
         getattr(hooks, "finer_grid", lambda *_: None)(finer_info)  # optional hook
@@ -612,18 +613,25 @@ CONTEST_BOUNDS = {"hex.min_scaled_jacobian": ("compare_grid_below", "min"),
                   "hex.hausdorff_rel": ("compare_grid_hausdorff_above", "max")}
 
 
-def _distance_miss(metrics, options) -> str:
+def _finer_grid_reason(metrics, options) -> str:
     """Why a grid mesh with these ``metrics`` is made again finer under the ``pipeline`` ``options``
-    (``grid_distance_refinements``): it has no inverted hex and meets the scaled Jacobian targets
-    (``contest_min_sj``, ``contest_mean_sj``) but not the distance one (``contest_hausdorff``), the one a
-    finer grid's staircase comes nearer; the phrase, or "" when it is not."""
-    haus, goal = metrics.get("hex.hausdorff_rel"), options["contest_hausdorff"]
-    if (haus is None or not goal > 0 or haus <= goal or metrics.get("hex.inverted", 0)
-            or metrics["hex.min_scaled_jacobian"] < options["contest_min_sj"]
-            or metrics["hex.mean_scaled_jacobian"] < options["contest_mean_sj"]):
+    (``grid_target_refinements``): it has no inverted hex and meets the min scaled Jacobian target
+    (``contest_min_sj``) but not the mean one (``contest_mean_sj``: a finer grid leaves a smaller share of
+    its hexes in the boundary layer) or the distance one (``contest_hausdorff``: its staircase comes
+    nearer the features); the phrases, or "" when it is not (or ``metrics`` are not a mesh's). A finer
+    grid does not lift a minimum (the README), so a min miss does not ask for one."""
+    min_goal, mean_goal, haus_goal = (options[k] for k in ("contest_min_sj", "contest_mean_sj",
+                                                            "contest_hausdorff"))
+    if (metrics.get("hex.inverted", 0) or "hex.min_scaled_jacobian" not in metrics
+            or metrics["hex.min_scaled_jacobian"] < min_goal):
         return ""
-    return (f"hex.hausdorff_rel {haus:.3g} is above pipeline.contest_hausdorff = {goal:g}, the scaled "
-            "Jacobian targets met")
+    missed = []
+    mean, haus = metrics["hex.mean_scaled_jacobian"], metrics.get("hex.hausdorff_rel")
+    if mean_goal > 0 and mean < mean_goal:
+        missed.append(f"hex.mean_scaled_jacobian {mean:.3g} is below pipeline.contest_mean_sj = {mean_goal:g}")
+    if haus is not None and haus_goal > 0 and haus > haus_goal:
+        missed.append(f"hex.hausdorff_rel {haus:.3g} is above pipeline.contest_hausdorff = {haus_goal:g}")
+    return f"{' and '.join(missed)}, the min scaled Jacobian target met" if missed else ""
 
 
 def _contest_reasons(metrics, options) -> list[str]:

@@ -584,7 +584,7 @@ def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer
     assert (dict(toy_stages.FALLBACK_CALLS), dict(toy_stages.QUALITY_CALLS)) == calls
     assert _route(out / "03_c") == pytest.approx(0.45) and _summary(out)["finer_grid.kept"] == "finer"
     # without the refinement the coarser grid mesh is the run's, from the cache, back in the stage folders
-    off = _run(src, out, ["b.fail=true", "pipeline.grid_distance_refinements=0"] + DISTANCE)
+    off = _run(src, out, ["b.fail=true", "pipeline.grid_target_refinements=0"] + DISTANCE)
     assert [r.status for r in off.rows][3:] == ["cached", "cached"] and _route(out / "03_c") == 0.5
     assert "finer_grid.kept" not in _summary(out) and toy_stages.QUALITY_CALLS == calls[1]
     # a postprocess change: both grid meshes from the cache, each postprocess made again on its own mesh
@@ -592,6 +592,24 @@ def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer
     assert [r.status for r in changed.rows][3:] == ["cached (other grid)", "computed (other grid)", "cached",
                                                     "computed"]
     assert _route(out / "03_c") == pytest.approx(0.45) and _route(out / "03_c_other_grid") == 0.5
+
+
+def test_a_grid_mesh_that_misses_the_mean_only_is_made_again_finer(toy_finer):
+    src, out, factor = toy_finer
+    factor["shift"] = 1.2  # the finer grid's "hexes" better: its mean nearer the target
+    mean_only = ["b.fail=true", "g.shift=0.3", "pipeline.contest_min_sj=0.2", "pipeline.contest_mean_sj=0.9",
+                 "pipeline.contest_hausdorff=0"]  # the toy mesh's mean is about 0.8: V is in [0, 1]
+    res = _run(src, out, mean_only)
+    assert [r.status for r in res.rows][3:] == ["computed (other grid)", "computed (other grid)", "computed",
+                                                "computed"]
+    summary = _summary(out)
+    assert "below pipeline.contest_mean_sj = 0.9" in summary["finer_grid.reason"]
+    assert summary["finer_grid.kept"] == "finer" and _route(out / "03_c") == pytest.approx(0.36)
+    assert summary["hex.mean_scaled_jacobian"] > summary["finer_grid.other.hex.mean_scaled_jacobian"]
+    # the min target missed as well: no finer grid
+    again = _run(src, out, mean_only[:-3] + ["pipeline.contest_min_sj=0.4", "pipeline.contest_mean_sj=0.9",
+                                             "pipeline.contest_hausdorff=0"])
+    assert [r.status for r in again.rows][3:] == ["cached", "cached"] and "finer_grid.kept" not in _summary(out)
 
 
 def test_the_coarser_grid_mesh_stays_when_the_finer_one_is_poorer_or_fails(toy_finer):
@@ -633,15 +651,23 @@ def test_a_grid_mesh_that_beat_the_polycube_mesh_is_made_again_finer_too(toy_fin
     assert not list(out.glob("02_*")) and not list(out.glob("03_*")) and (out / "01_a").is_dir()
 
 
-def test_the_finer_grid_mesh_is_only_made_for_a_distance_miss():
+def test_the_finer_grid_mesh_is_made_for_a_mean_or_distance_miss_only():
     options = {"contest_min_sj": 0.3, "contest_mean_sj": 0.9, "contest_hausdorff": 0.01}
-    good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.015}
-    assert "0.015 is above pipeline.contest_hausdorff = 0.01" in runner._distance_miss(good, options)
-    for other in ({"hex.hausdorff_rel": 0.009}, {"hex.min_scaled_jacobian": 0.2}, {"hex.mean_scaled_jacobian": 0.89},
-                  {"hex.inverted": 1}):
-        assert runner._distance_miss({**good, **other}, options) == ""
-    assert runner._distance_miss(good, {**options, "contest_hausdorff": 0}) == ""
-    assert runner._distance_miss({k: v for k, v in good.items() if k != "hex.hausdorff_rel"}, options) == ""
+    good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.009}
+    assert runner._finer_grid_reason(good, options) == ""
+    far = runner._finer_grid_reason({**good, "hex.hausdorff_rel": 0.015}, options)
+    assert "0.015 is above pipeline.contest_hausdorff = 0.01" in far and "mean" not in far
+    low_mean = runner._finer_grid_reason({**good, "hex.mean_scaled_jacobian": 0.899}, options)
+    assert "0.899 is below pipeline.contest_mean_sj = 0.9" in low_mean and "hausdorff" not in low_mean
+    both = runner._finer_grid_reason({**good, "hex.mean_scaled_jacobian": 0.89, "hex.hausdorff_rel": 0.02}, options)
+    assert "contest_mean_sj" in both and "contest_hausdorff" in both
+    for blocker in ({"hex.min_scaled_jacobian": 0.2}, {"hex.inverted": 1}):  # a finer grid does not lift a minimum
+        assert runner._finer_grid_reason({**good, "hex.hausdorff_rel": 0.015, **blocker}, options) == ""
+        assert runner._finer_grid_reason({**good, "hex.mean_scaled_jacobian": 0.8, **blocker}, options) == ""
+    assert runner._finer_grid_reason({**good, "hex.hausdorff_rel": 0.015}, {**options, "contest_hausdorff": 0}) == ""
+    assert runner._finer_grid_reason({**good, "hex.mean_scaled_jacobian": 0.8}, {**options, "contest_mean_sj": 0}) == ""
+    assert runner._finer_grid_reason({k: v for k, v in good.items() if k != "hex.hausdorff_rel"}, options) == ""
+    assert runner._finer_grid_reason({"a.value": 1.0}, options) == ""  # not a mesh's metrics
 
 
 def test_every_broken_quality_bound_is_named():
@@ -778,3 +804,20 @@ def test_nothing_runs_alongside_on_one_core(toy_alongside, monkeypatch):
     assert [(r.name, r.status) for r in res.rows][3:] == [
         ("g", "computed"), ("c", "computed (runner-up)"), ("c", "computed")]
     assert toy_stages.FALLBACK_CALLS["g"] == 1 and _route(out / "03_c") == 0.5
+
+
+def test_the_console_names_the_other_grid_meshs_figures():
+    from rich.console import Console
+
+    from pipeline import cli
+
+    console = Console(record=True, width=200)
+    hooks = cli._ProgressHooks(console, quiet=True)
+    hooks.quiet = False  # no progress display, the messages only
+    hooks.finer_grid({"finer_grid.reason": "hex.mean_scaled_jacobian 0.899 is below pipeline.contest_mean_sj = 0.9"})
+    hooks.finer_grid({"finer_grid.kept": "finer", "finer_grid.other_folder": "08_postprocess_other_grid",
+                      "finer_grid.other.hex.min_scaled_jacobian": 0.5, "finer_grid.other.hex.mean_scaled_jacobian": 0.899,
+                      "finer_grid.other.hex.hausdorff_rel": 0.0092})
+    text = console.export_text()
+    assert "0.899 is below pipeline.contest_mean_sj" in text and "grid_target_refinements = 0" in text
+    assert "the coarser one (min / mean SJ 0.500 / 0.899, Hausdorff 0.92 %) is in 08_postprocess_other_grid" in text
