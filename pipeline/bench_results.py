@@ -74,6 +74,7 @@ def flat_row(rec: dict) -> dict:
     row["t_total"] = round(sum(float(t) for t in times.values()), 3) if times else None
     row["tet_refinements"] = s.get("pipeline.tet_refinements", 0)
     row["finer_grid"] = s.get("finer_grid.kept", "")  # "finer" / "coarser": a grid mesh made again finer
+    row["finer_tets"] = s.get("finer_tets.kept", "")  # "finer" / "coarser": tried again from finer tets
     for k in ("peak_rss_mb", "peak_rss_method", "wall_s", "stages_cached", "stages_computed", "run", "report"):
         row[k] = rec.get(k)
     return row
@@ -155,10 +156,14 @@ def results_markdown(rows, meta, plots) -> str:
                   "|---|" + "---:|" * (len(GREGSON) + 1) + "---|"]
         for r in mrows:
             outcome = _outcome(r)
-            if r.get("tet_refinements"):
+            if r.get("finer_tets") == "finer":
+                outcome += ", on a finer tet mesh for the targets"
+            elif r.get("tet_refinements"):
                 outcome += ", on a finer tet mesh"
+            if r.get("finer_tets") == "coarser":
+                outcome += " (a finer tet mesh did worse)"
             if r.get("finer_grid") == "finer":
-                outcome += ", on a finer grid for the distance"
+                outcome += ", on a finer grid for the targets"
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)

@@ -157,7 +157,10 @@ def _cmd_cache(args) -> int:
     if registry.TET_STAGE in names and start <= names.index(registry.TET_STAGE):
         from .runner import TET_REFINEMENT_FILE
 
+        from .finer_tets import forget
+
         (out / TET_REFINEMENT_FILE).unlink(missing_ok=True)  # the finer tet parameters go with the tets
+        forget(out)  # and so does the other attempt, made from other tets
     last = registry.FALLBACK_REPLACES[-1]  # the grid fallback's folder goes with the stages it replaces
     fallback = out / f"{names.index(last) if last in names else 0:02d}_{registry.FALLBACK.name}"
     if last in names and start <= names.index(last):
@@ -267,6 +270,31 @@ class _ProgressHooks:
                                f"{info.get('finer_grid.other.hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
                                f"{100 * info.get('finer_grid.other.hex.hausdorff_rel', nan):.2f} %) is in "
                                f"{info['finer_grid.other_folder']}.")
+
+    def finer_tets(self, info):
+        from rich.markup import escape
+
+        if "finer_tets.kept" not in info:
+            if self.progress:  # the finer attempt gets lines of its own
+                self.tasks = {}
+            if not self.quiet:
+                self.console.print(f"[yellow]{escape(_shorten(info['finer_tets.reason']))}[/yellow]; meshing again "
+                                   f"from a tet mesh with edges {info['pipeline.tet_edge_factor']:.2f} x as long into "
+                                   f"{info['finer_tets.other_folder']} (pipeline.tet_target_refinement = false "
+                                   "turns this off).")
+        elif self.quiet:
+            return
+        elif "finer_tets.error" in info:
+            self.console.print(f"The attempt from finer tets failed ({escape(_shorten(info['finer_tets.error']))}); "
+                               "keeping the first one.")
+        else:
+            other = "coarser" if info["finer_tets.kept"] == "finer" else "finer"
+            nan = float("nan")
+            self.console.print(f"Kept the mesh from the {info['finer_tets.kept']} tets; the one from the {other} "
+                               f"tets (min / mean SJ {info.get('finer_tets.other.hex.min_scaled_jacobian', nan):.3f}"
+                               f" / {info.get('finer_tets.other.hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
+                               f"{100 * info.get('finer_tets.other.hex.hausdorff_rel', nan):.2f} %) is in "
+                               f"{info['finer_tets.other_folder']}.")
 
     def alongside(self, n_inverted):
         if not self.quiet:

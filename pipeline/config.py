@@ -37,7 +37,8 @@ def _extra_tables():
 
 
 def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_refinements: int = 1,
-                     grid_target_refinements: int = 1, tet_refinements: int = 1, refine_max_tets: int = 60000,
+                     grid_target_refinements: int = 1, tet_refinements: int = 1, tet_target_refinement: bool = True,
+                     refine_max_tets: int = 60000,
                      min_polycube_sj: float = 0.05, max_polycube_hausdorff: float = 0.04,
                      compare_grid_below: float = 0.3, compare_grid_mean_below: float = 0.9,
                      compare_grid_hausdorff_above: float = 0.01,
@@ -71,6 +72,15 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
         When polycube, voxelize or mapback fails, the run starts again from a tet mesh with edges half
         as long, this many times at most, before the grid fallback (``pipeline.tet_refinements`` in the
         summary counts them, ``pipeline.refined_after`` says why; 0: straight to the fallback).
+    tet_target_refinement : bool
+        When a full run's mesh misses a target (``contest_min_sj``, ``contest_mean_sj``,
+        ``contest_hausdorff``, or has inverted hexes) on tets that were not refined and ``tet_refinements``
+        is at least 1, the whole pipeline runs once more from a tet mesh with shorter edges (as for a
+        failure, within ``refine_max_tets``) into the run folder's ``other_tets``, and the attempt
+        nearer the targets is kept (scored as the comparison below scores meshes; the other one in
+        ``other_tets``, the summary's ``finer_tets.*`` entries; :mod:`pipeline.finer_tets`). The tet
+        mesh is a draw: on one, cinolib_bunny's best mesh had min SJ 0.201, on tets with edges 0.77 x as
+        long 0.358. False: the first attempt is the run's.
     refine_max_tets : int
         The finer tet mesh's edges are only as much shorter as keeps it under this many tets (the count
         grows 8 x at half the edge length), and no refinement is tried for less than 0.8 x.

@@ -105,6 +105,16 @@ def write_report(out, *, stages=None, rows=None) -> Path:
     return path
 
 
+def _mesh_figures(entries, prefix) -> str:
+    """"min SJ 0.2, mean 0.9, Hausdorff 1.1 %" of the other mesh whose ``hex.*`` figures are the summary
+    ``entries`` under ``prefix`` (the runner-up of a comparison, the other attempt's)."""
+    return ", ".join(f"{label} {scale * float(entries[f'{prefix}hex.{m}']):.3g}{unit}"
+                     for m, label, scale, unit in (("min_scaled_jacobian", "min SJ", 1, ""),
+                                                   ("mean_scaled_jacobian", "mean", 1, ""),
+                                                   ("hausdorff_rel", "Hausdorff", 100, " %"))
+                     if f"{prefix}hex.{m}" in entries)
+
+
 def _runner_up_stages(contest, stale) -> set[str]:
     """The stages of ``stale`` that made the mesh the comparison of ``pipeline.compare_grid_below`` did not
     keep (this run's, not an older run's): the other route's and the runner-up folder."""
@@ -320,11 +330,7 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
         if "contest.grid_error" in contest:
             text += f", but failed (<code>{_e(contest['contest.grid_error'])}</code>); the polycube mesh is kept."
         else:
-            figures = ", ".join(f"{label} {scale * float(contest[f'contest.runner_up.hex.{m}']):.3g}{unit}"
-                                for m, label, scale, unit in (("min_scaled_jacobian", "min SJ", 1, ""),
-                                                              ("mean_scaled_jacobian", "mean", 1, ""),
-                                                              ("hausdorff_rel", "Hausdorff", 100, " %"))
-                                if f"contest.runner_up.hex.{m}" in contest)
+            figures = _mesh_figures(contest, "contest.runner_up.")
             text += (f" and the mesh nearer the quality targets is kept. The {'polycube' if contest['contest.kept'] == 'grid' else 'grid'} "
                      f"mesh ({figures}) is in <code>{_e(contest.get('contest.runner_up_folder', ''))}</code>; "
                      "<code>pipeline.compare_grid_below</code>, <code>compare_grid_mean_below</code> and "
@@ -353,6 +359,19 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
         text += (f"<br>The tet mesh was refined {int(refined['pipeline.tet_refinements'])} time(s) (edges "
                  f"{float(refined.get('pipeline.tet_edge_factor', 0.5)):.2f} x as long) after "
                  f"{_e(refined.get('pipeline.refined_after', ''))}")
+    retried = reports.read_finer_tets(out)
+    if retried:
+        text += f"<br>The first attempt's {_e(retried.get('finer_tets.reason', '').removeprefix('the '))}"
+        if "finer_tets.error" in retried:
+            text += (f", so the run was tried again from finer tets, which failed (<code>"
+                     f"{_e(retried['finer_tets.error'])}</code>); the first attempt is kept.")
+        else:
+            figures = _mesh_figures(retried, "finer_tets.other.")
+            other = "coarser" if retried["finer_tets.kept"] == "finer" else "finer"
+            text += (f", so the run was tried again from finer tets; the attempt from the "
+                     f"{_e(retried['finer_tets.kept'])} tets is kept, the one from the {other} tets ({figures}) is "
+                     f"in <code>{_e(retried.get('finer_tets.other_folder', ''))}</code> "
+                     "(<code>pipeline.tet_target_refinement = false</code> keeps the first attempt).")
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">

@@ -93,6 +93,14 @@ def read_finer_grid(out) -> dict:
     return _summary_entries(out, "finer_grid.kept", "finer_grid.")
 
 
+def read_finer_tets(out) -> dict:
+    """The ``finer_tets.*`` entries of a run folder's ``summary.json``: empty unless its mesh missed a
+    target and the run was tried again from finer tets (``finer_tets.kept`` "finer" or "coarser",
+    ``finer_tets.reason``, ``finer_tets.other_folder``, ``finer_tets.other.<metric>``, or
+    ``finer_tets.error``; :mod:`pipeline.finer_tets`)."""
+    return _summary_entries(out, "finer_tets.kept", "finer_tets.")
+
+
 def read_tet_refinement(out) -> dict:
     """The ``pipeline.*`` entries of a run folder's ``summary.json``: empty unless its run started again
     from a finer tet mesh (``pipeline.tet_refinements``, ``pipeline.refined_after``)."""

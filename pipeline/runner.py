@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import alongside, cache, io, registry, report, reports, stage_store
+from . import alongside, cache, finer_tets, io, registry, report, reports, stage_store
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
@@ -120,10 +120,42 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     and the mesh nearer the targets is kept, the other one in the :data:`reports.OTHER_GRID` twins; ``hooks.finer_grid(info)`` is told.
     """
     hooks = hooks or _NoHooks()
-    prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
     # --force starts a run again from the configured tets; a forced rerun of one stage (``only``) keeps
     # the remembered finer ones, where its cached inputs are
     memo = "file" if not force or only is not None else None
+    result = _attempts(source, out, config, until=until, only=only, force=force, hooks=hooks, memo=memo)
+    if until is not None or only is not None:
+        return result
+    return _finer_tets_for_targets(source, Path(out), config, result, force=force, hooks=hooks)
+
+
+def _finer_tets_for_targets(source, out, config, result, *, force, hooks) -> RunResult:
+    """``result``, a finished full run, or the better of it and an attempt from finer tets when its mesh
+    misses a target (:mod:`pipeline.finer_tets`): then the summary and the report cover both attempts."""
+    def attempt(folder, memo):
+        return _attempts(source, folder, config, until=None, only=None, force=force, hooks=hooks, memo=memo).rows
+
+    summary = read_json(out / "summary.json") or {}
+    input_key = (cache.read_manifest(out / folder_name(0, "input")) or {}).get("key")
+    tried = finer_tets.retry(out, config, summary, result.rows, attempt, hooks, input_key, route_signature(config))
+    if tried is None:
+        return result
+    rows, info, remember = tried
+    if remember is not None:  # a rerun starts from the finer tets, the coarser attempt's rows recorded
+        write_json(out / TET_REFINEMENT_FILE, remember)
+    kept = dict(read_json(out / "summary.json") or {}, **info)
+    for r in rows:
+        if r.status.endswith(finer_tets.OTHER_STATUS):
+            kept[f"time.{r.name}"] = kept.get(f"time.{r.name}", 0.0) + r.wall_s
+    write_json(out / "summary.json", kept)
+    report.write_report(out, rows=rows)
+    return RunResult(out=out, rows=rows)
+
+
+def _attempts(source, out, config, *, until, only, force, hooks, memo) -> RunResult:
+    """:func:`run` without the attempt from finer tets for the targets: the attempts on ever finer tet
+    meshes that failures of the polycube route ask for, from ``memo`` ("file", None, or a refinement)."""
+    prior: list = []  # rows of the attempts on coarser tet meshes (summary, report and stage table)
     while True:
         side = _Side()
         try:
@@ -204,7 +236,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         config = {**config, tet: memo["params"]}
         if not prior:  # a rerun: the attempts on coarser tets ran in the run that refined them
             prior = [_recorded_row(out, r) for r in memo.get("attempts", ())]
-    refined = {k: v for k, v in (memo or {}).items() if k.startswith("pipeline.")}
+    refined = {k: v for k, v in (memo or {}).items() if k.startswith(("pipeline.", "finer_tets."))}
     tet_refinements_left = config["pipeline"]["tet_refinements"] - refined.get("pipeline.tet_refinements", 0)
     input_key = key
 
@@ -738,8 +770,10 @@ def adopt_tet_refinement(memo: dict, config) -> dict:
     for a run that starts on purpose from another run's tet mesh: the bench's repair-off mode starts from
     its repair-on mode's, whose route differs by ``repair.enabled``; without this it would make and try
     coarse tets of its own, and the two modes would compare on different tets. The other run's attempts
-    on coarser tets are not this run's: their times stay out of its summary."""
-    return {**{k: v for k, v in memo.items() if k != "attempts"}, "route": route_signature(config)}
+    on coarser tets are not this run's: their times stay out of its summary, and so does its comparison
+    of them (``finer_tets.*``)."""
+    return {**{k: v for k, v in memo.items() if k != "attempts" and not k.startswith("finer_tets.")},
+            "route": route_signature(config)}
 
 
 def _refined_grid_state(out, folder, stage, params, inputs) -> str:

@@ -62,7 +62,8 @@ def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_
     assert s["hex.inverted"] == 0 and s["gridmesh.n_hex"] > 0 and (out / "07_gridmesh").is_dir()
     # a distance target this grid mesh misses, the scaled Jacobian ones met: a finer grid mesh is made too
     tight = [f"pipeline.min_polycube_sj={floor}", f"pipeline.contest_hausdorff={0.5 * s['hex.hausdorff_rel']}",
-             "pipeline.contest_min_sj=0.01", "pipeline.contest_mean_sj=0.01"]
+             "pipeline.contest_min_sj=0.01", "pipeline.contest_mean_sj=0.01",
+             "pipeline.tet_target_refinement=false"]  # the finer grid alone, not finer tets too
     assert cli.main(["run", "--out", str(out), "-q"] + [a for t in tight for a in ("--set", t)]) == 0
     finer = _summary(out)
     assert finer["finer_grid.kept"] in ("finer", "coarser") and finer["hex.inverted"] == 0

@@ -293,9 +293,15 @@ def test_a_run_on_a_finer_tet_mesh_or_grid_says_so_in_the_results_table():
     assert row["tet_refinements"] == 1
     md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
     assert "| ok, on a finer tet mesh |" in md
-    rec["summary"]["finer_grid.kept"] = "finer"  # and a grid mesh made again finer for the distance
+    rec["summary"]["finer_grid.kept"] = "finer"  # and a grid mesh made again finer for the targets
     md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
-    assert "| ok, on a finer tet mesh, on a finer grid for the distance |" in md
+    assert "| ok, on a finer tet mesh, on a finer grid for the targets |" in md
+    rec["summary"] = {"pipeline.tet_refinements": 1, "finer_tets.kept": "finer", "hex.count": 10}
+    md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
+    assert "| ok, on a finer tet mesh for the targets |" in md
+    rec["summary"] = {"finer_tets.kept": "coarser", "hex.count": 10}  # tried, the first attempt kept
+    md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
+    assert "| ok (a finer tet mesh did worse) |" in md
 
 
 def test_sharing_the_tet_mesh_shares_its_refinement_record(tmp_path):

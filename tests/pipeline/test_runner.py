@@ -821,3 +821,95 @@ def test_the_console_names_the_other_grid_meshs_figures():
     text = console.export_text()
     assert "0.899 is below pipeline.contest_mean_sj" in text and "grid_target_refinements = 0" in text
     assert "the coarser one (min / mean SJ 0.500 / 0.899, Hausdorff 0.92 %) is in 08_postprocess_other_grid" in text
+
+
+@pytest.fixture
+def toy_retry(toy_contest, monkeypatch):
+    """toy_contest whose "tet mesh" is a's output: a finer one scales the polycube mesh's values by
+    ``factor["scale"]`` (its mean, 0.5 x the scale + b.offset, comes nearer the target or not)."""
+    factor = {"scale": 1.5}
+    monkeypatch.setattr(registry, "TET_STAGE", "a")
+    monkeypatch.setattr(registry, "refine_tets", lambda params, metrics, max_tets: (
+        dict(params, scale=factor["scale"] * params["scale"]), 0.77))
+    return (*toy_contest, factor)
+
+
+#: the polycube mesh's min SJ 0.35 meets its target, its mean (about 0.85 on the coarse "tets") misses it
+MEAN_MISS = ["b.offset=0.35", "pipeline.compare_grid_below=0", "pipeline.contest_min_sj=0.3",
+             "pipeline.contest_mean_sj=0.9", "pipeline.contest_hausdorff=0"]
+
+
+def test_a_run_that_misses_a_target_is_tried_again_from_finer_tets(toy_retry):
+    src, out, factor = toy_retry
+    res = _run(src, out, MEAN_MISS)
+    other = " (other tets)"
+    assert [(r.name, r.status) for r in res.rows] == [
+        ("input", "computed" + other), ("a", "computed" + other), ("b", "computed" + other),
+        ("c", "computed" + other), ("a", "computed"), ("b", "computed"), ("c", "computed")]
+    # the finer attempt is the run's, in its stage folders; the first one in other_tets
+    assert float(cache.load_arrays(out / "01_a")["Xa"].max()) == pytest.approx(1.5 * float(
+        cache.load_arrays(out / "other_tets" / "01_a")["Xa"].max()))
+    summary = _summary(out)
+    assert summary["finer_tets.kept"] == "finer" and summary["a.value"] == 1.5
+    assert "hex.mean_scaled_jacobian" in summary["finer_tets.reason"] and "contest_mean_sj = 0.9" in summary["finer_tets.reason"]
+    assert summary["finer_tets.other.hex.mean_scaled_jacobian"] < 0.9 < summary["hex.mean_scaled_jacobian"]
+    assert summary["pipeline.tet_refinements"] == 1 and summary["finer_tets.other_folder"] == "other_tets"
+    assert summary["time.a"] == pytest.approx(sum(r.wall_s for r in res.rows if r.name == "a"))  # both attempts
+    assert _summary(out / "other_tets")["a.value"] == 1.0  # the first attempt's own summary went with it
+    assert "tried again from finer tets" in (out / "report.html").read_text()
+    # a rerun starts from the finer tets: nothing computed, both attempts shown, the same figures
+    calls = dict(toy_stages.CALLS)
+    rerun = _run(src, out, MEAN_MISS)
+    assert toy_stages.CALLS == calls and [r.name for r in rerun.rows] == [r.name for r in res.rows]
+    assert all("cached" in r.status for r in rerun.rows) and rerun.rows[0].status.endswith(other)
+    again = _summary(out)
+    assert again["finer_tets.kept"] == "finer" and again["time.a"] == pytest.approx(summary["time.a"])
+    assert again["hex.mean_scaled_jacobian"] == summary["hex.mean_scaled_jacobian"]
+    assert [state for _, state, _ in runner.status(out, config.load(None, MEAN_MISS))] == ["fresh"] * 4
+    # clearing the cache from the tets on removes the other attempt and the finer parameters
+    from pipeline import cli
+
+    assert cli.main(["cache", "clear", "a", "--out", str(out)]) == 0
+    assert not (out / "other_tets").exists() and not (out / runner.TET_REFINEMENT_FILE).exists()
+
+
+def test_the_first_attempt_stays_when_the_finer_tets_do_worse(toy_retry):
+    src, out, factor = toy_retry
+    factor["scale"] = 0.5  # the finer attempt's mean about 0.6
+    res = _run(src, out, MEAN_MISS)
+    assert [r.status for r in res.rows] == ["computed (other tets)"] * 4 + ["computed"] * 3
+    summary = _summary(out)
+    assert summary["finer_tets.kept"] == "coarser" and summary["a.value"] == 1.0
+    assert "pipeline.tet_refinements" not in summary and not (out / runner.TET_REFINEMENT_FILE).exists()
+    assert summary["finer_tets.other.hex.mean_scaled_jacobian"] < summary["hex.mean_scaled_jacobian"]
+    assert _summary(out / "other_tets")["a.value"] == 0.5
+    # a rerun compares again, from the cache
+    calls = dict(toy_stages.CALLS)
+    rerun = _run(src, out, MEAN_MISS)
+    assert toy_stages.CALLS == calls and _summary(out)["finer_tets.kept"] == "coarser"
+    assert [r.status for r in rerun.rows] == ["cached (other tets)"] * 4 + ["cached"] * 3
+
+
+def test_no_finer_tets_when_the_targets_are_met_or_it_is_off(toy_retry):
+    src, out, factor = toy_retry
+    met = _run(src, out, MEAN_MISS[:-2] + ["pipeline.contest_mean_sj=0.8", "pipeline.contest_hausdorff=0"])
+    assert [r.name for r in met.rows] == ["input", "a", "b", "c"] and not (out / "other_tets").exists()
+    for off in ("pipeline.tet_target_refinement=false", "pipeline.tet_refinements=0"):
+        res = _run(src, out, MEAN_MISS + [off])
+        assert [r.name for r in res.rows] == ["input", "a", "b", "c"] and "finer_tets.kept" not in _summary(out)
+    # a run of some stages only is not a finished run: no second attempt either
+    assert [r.name for r in _run(src, out, MEAN_MISS, until="c").rows] == ["input", "a", "b", "c"]
+    assert not (out / "other_tets").exists()
+
+
+def test_the_finer_tets_target_misses_name_each_target():
+    from pipeline import finer_tets
+
+    options = {"contest_min_sj": 0.3, "contest_mean_sj": 0.9, "contest_hausdorff": 0.01}
+    good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.009}
+    assert finer_tets.target_misses(good, options) == [] and finer_tets.target_misses({}, options) == []
+    bad = finer_tets.target_misses({"hex.min_scaled_jacobian": 0.2, "hex.mean_scaled_jacobian": 0.85,
+                                    "hex.hausdorff_rel": 0.02, "hex.inverted": 3}, options)
+    assert bad[0] == "3 inverted hexes" and len(bad) == 4
+    assert "0.2 is below pipeline.contest_min_sj = 0.3" in bad[1] and "contest_hausdorff" in bad[3]
+    assert finer_tets.target_misses({**good, "hex.hausdorff_rel": 0.5}, {**options, "contest_hausdorff": 0}) == []
