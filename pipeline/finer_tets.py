@@ -17,12 +17,10 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from types import SimpleNamespace
 
-from . import registry
+from . import registry, targets
 from .files import read_json
 from stages.mesh.errors import HexcubeError
-from stages.postprocess import closer_to_targets
 
 #: folder of a run folder that holds the other attempt (the finer tets' or, once they won, the coarser)
 OTHER_TETS = "other_tets"
@@ -30,38 +28,10 @@ OTHER_TETS = "other_tets"
 #: marks the rows of the attempt that was not kept
 OTHER_STATUS = " (other tets)"
 
-#: the figures of the other attempt's mesh that the summary keeps (``finer_tets.other.<metric>``)
-OTHER_METRICS = ("hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.below_0_2",
-                 "hex.hausdorff_rel")
-
 #: what a run folder's attempt consists of: its stage folders (twins included), remembered failures, and
 #: the files that describe it
 _ATTEMPT_ENTRY = re.compile(r"^\d\d_[a-z_]+(\.failed\.json)?$")
-_ATTEMPT_FILES = ("summary.json", "report.html")
-
-
-def target_misses(summary: dict, options: dict) -> list[str]:
-    """The targets (``pipeline`` ``options`` ``contest_min_sj``, ``contest_mean_sj``, ``contest_hausdorff``;
-    0: none) that a run's mesh with this ``summary`` misses, one phrase each; inverted hexes first."""
-    if "hex.min_scaled_jacobian" not in summary:
-        return []
-    missed = [f"{int(summary['hex.inverted'])} inverted hexes"] if summary.get("hex.inverted", 0) else []
-    for metric, option, higher in (("hex.min_scaled_jacobian", "contest_min_sj", True),
-                                   ("hex.mean_scaled_jacobian", "contest_mean_sj", True),
-                                   ("hex.hausdorff_rel", "contest_hausdorff", False)):
-        value, goal = summary.get(metric), options[option]
-        if value is None or not goal > 0 or (value >= goal if higher else value <= goal):
-            continue
-        missed.append(f"{metric} {value:.3g} is {'below' if higher else 'above'} pipeline.{option} = {goal:g}")
-    return missed
-
-
-def quality(summary: dict) -> SimpleNamespace:
-    """The figures of a run's ``summary`` that :func:`stages.postprocess.closer_to_targets` compares."""
-    return SimpleNamespace(inverted=summary.get("hex.inverted", 0),
-                           min_scaled_jacobian=summary["hex.min_scaled_jacobian"],
-                           mean_scaled_jacobian=summary["hex.mean_scaled_jacobian"],
-                           hausdorff_rel=summary.get("hex.hausdorff_rel"))
+_ATTEMPT_FILES = ("summary.json", "report.html", "tet_refinement.json")
 
 
 def wanted(summary: dict, rows: list, options: dict) -> str:
@@ -74,8 +44,8 @@ def wanted(summary: dict, rows: list, options: dict) -> str:
             or "pipeline.tet_refinements" in summary or "failed.stage" in summary
             or summary.get("input.n_input_tets", 0)):
         return ""
-    missed = target_misses(summary, options)
-    return f"the mesh's {' and '.join(missed)}" if missed else ""
+    missed = targets.misses(summary, options)
+    return f"the mesh's {' and '.join(missed.values())}" if missed else ""
 
 
 def retry(out, config, summary, rows, attempt, hooks, input_key, route):
@@ -89,8 +59,10 @@ def retry(out, config, summary, rows, attempt, hooks, input_key, route):
     """
     options = config["pipeline"]
     reason = wanted(summary, rows, options)
-    tets = next((r for r in reversed(rows) if r.name == registry.TET_STAGE), None)
-    finer = registry.refine_tets(config[registry.TET_STAGE], tets.metrics, options["refine_max_tets"]) if reason else None
+    if not reason:
+        return None
+    tets = next(r for r in reversed(rows) if r.name == registry.TET_STAGE)
+    finer = registry.refine_tets(config[registry.TET_STAGE], tets.metrics, options["refine_max_tets"])
     if finer is None:
         return None
     params, factor = finer
@@ -108,12 +80,10 @@ def retry(out, config, summary, rows, attempt, hooks, input_key, route):
         getattr(hooks, "finer_tets", lambda *_: None)(info)
         return rows, info, None
     fine = read_json(other / "summary.json") or {}
-    targets = {"min_sj": options["contest_min_sj"], "mean_sj": options["contest_mean_sj"],
-               "hausdorff": options["contest_hausdorff"]}
-    finer_wins = "hex.min_scaled_jacobian" in fine and closer_to_targets(quality(fine), quality(summary), **targets)
+    finer_wins = "hex.min_scaled_jacobian" in fine and targets.closer(fine, summary, options)
     loser = summary if finer_wins else fine
     info["finer_tets.kept"] = "finer" if finer_wins else "coarser"
-    info.update({f"finer_tets.other.{m}": loser[m] for m in OTHER_METRICS if m in loser})
+    info.update({f"finer_tets.other.{m}": loser[m] for m in targets.OTHER_MESH_METRICS if m in loser})
     remember = None
     if finer_wins:
         swap_attempts(out, other)
@@ -128,8 +98,9 @@ def retry(out, config, summary, rows, attempt, hooks, input_key, route):
 
 def _as_other(rows) -> list:
     """``rows`` of the attempt not kept: marked, their figures left out of the summary (times stay)."""
-    return [dataclasses.replace(r, status=r.status + OTHER_STATUS, metrics={}) for r in rows
-            if not r.status.endswith(OTHER_STATUS)]
+    return [dataclasses.replace(r, metrics={},
+                                status=r.status if r.status.endswith(OTHER_STATUS) else r.status + OTHER_STATUS)
+            for r in rows]
 
 
 def _moved(row, old, new):
@@ -141,17 +112,20 @@ def _moved(row, old, new):
 
 
 def _record(row, out) -> dict:
-    """``row`` as the refinement record keeps an attempt (``runner._recorded_row`` reads it back)."""
-    status = row.status if "cached" in row.status or row.status.startswith("failed") else (
-        "cached" + OTHER_STATUS)
-    return {"name": row.name, "status": status, "wall_s": row.wall_s,
+    """``row``, of the attempt not kept, as the refinement record keeps it for a rerun, which shows it as
+    cached (``runner._recorded_row`` reads it back)."""
+    status = row.status.removesuffix(OTHER_STATUS)
+    if "cached" not in status:
+        status = "failed (cached)" if status.startswith("failed") else "cached"
+    return {"name": row.name, "status": status + OTHER_STATUS, "wall_s": row.wall_s,
             "folder": str(Path(row.folder).relative_to(out)), "metrics": {}}
 
 
 def swap_attempts(out, other):
     """Exchange the attempt in run folder ``out`` with the one in its ``other`` folder: every stage folder
-    and remembered failure (:data:`_ATTEMPT_ENTRY`) and the summary and report. Each entry moves by a
-    rename; an interrupted swap leaves attempts whose stage folders a later run verifies by their keys."""
+    and remembered failure (:data:`_ATTEMPT_ENTRY`), the summary, report and refinement record. Each entry
+    moves by a rename; an interrupted swap leaves attempts whose stage folders a later run verifies by
+    their keys."""
     out, other = Path(out), Path(other)
     names = {p.name for d in (out, other) for p in d.iterdir()
              if _ATTEMPT_ENTRY.match(p.name) or p.name in _ATTEMPT_FILES}

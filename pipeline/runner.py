@@ -6,19 +6,14 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
-from . import alongside, cache, finer_tets, io, registry, report, reports, stage_store
+from . import alongside, cache, finer_tets, io, registry, report, reports, stage_store, targets
 from .errors import ConfigError, LowQualityError
 from stages.mesh.errors import HexcubeError
 from .files import read_json, write_json, write_obj
-from stages.postprocess import closer_to_targets
 
-#: the metrics of the runner-up mesh that the summary keeps (``contest.runner_up.<metric>``)
-CONTEST_METRICS = ("hex.count", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.below_0_2",
-                   "hex.hausdorff_rel")
 
 INPUT_VERSION = 1
 
@@ -117,7 +112,10 @@ def run(source, out, config, *, until=None, only=None, force=False, hooks=None) 
     (``config["pipeline"]["grid_alongside"]``, :mod:`pipeline.alongside`); ``hooks.alongside(n)`` is told.
     When the run's mesh is a grid mesh that meets the min SJ target but misses the mean SJ or the distance
     one, the grid route runs again with finer cells (``config["pipeline"]["grid_target_refinements"]``)
-    and the mesh nearer the targets is kept, the other one in the :data:`reports.OTHER_GRID` twins; ``hooks.finer_grid(info)`` is told.
+    and the mesh nearer the targets is kept, the other one in the :data:`reports.OTHER_GRID` twins;
+    ``hooks.finer_grid(info)`` is told. When a full run's mesh still misses a target, the whole run is
+    tried once more from finer tets into ``out/other_tets`` and the better attempt kept
+    (``config["pipeline"]["tet_target_refinement"]``, :mod:`pipeline.finer_tets`; ``hooks.finer_tets``).
     """
     hooks = hooks or _NoHooks()
     # --force starts a run again from the configured tets; a forced rerun of one stage (``only``) keeps
@@ -306,8 +304,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         the grid route failed with ``error``) in the stage's folder, the other in its runner-up twin."""
         nonlocal fallback
         poly = contest
-        grid_wins = grid_row is not None and closer_to_targets(_quality(grid_row.metrics), _quality(poly.metrics),
-                                                               **_contest_targets(config["pipeline"]))
+        grid_wins = grid_row is not None and targets.closer(grid_row.metrics, poly.metrics, config["pipeline"])
         winner, loser = (grid_row, poly) if grid_wins else (poly, grid_row)
         main = keep_in_main(poly.name, winner.folder)
         runner_up = reports.runner_up_folder(main)
@@ -316,7 +313,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         if grid_row is None:
             contest_info["contest.grid_error"] = error
         else:
-            contest_info.update({f"contest.runner_up.{m}": loser.metrics[m] for m in CONTEST_METRICS
+            contest_info.update({f"contest.runner_up.{m}": loser.metrics[m] for m in targets.OTHER_MESH_METRICS
                                  if m in loser.metrics})
         if grid_wins:
             rows.append(dataclasses.replace(poly, status=f"{poly.status} (runner-up)", folder=runner_up, metrics={}))
@@ -363,8 +360,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         coarse_grid, coarse_params, coarse, start = coarser
         finer_rows = rows[start:]
         fine_grid = next((r for r in finer_rows if r.name == registry.FALLBACK.name), None)
-        finer_wins = row is not None and closer_to_targets(_quality(row.metrics), _quality(coarse.metrics),
-                                                           **_contest_targets(config["pipeline"]))
+        finer_wins = row is not None and targets.closer(row.metrics, coarse.metrics, config["pipeline"])
         if finer_wins:
             winners, losers = (fine_grid, row), (coarse_grid, coarse)
         else:
@@ -377,7 +373,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
             finer_info["finer_grid.error"] = error
         else:
             other = coarse if finer_wins else row
-            finer_info.update({f"finer_grid.other.{m}": other.metrics[m] for m in CONTEST_METRICS
+            finer_info.update({f"finer_grid.other.{m}": other.metrics[m] for m in targets.OTHER_MESH_METRICS
                                if m in other.metrics})
 
         def filed(r):
@@ -652,18 +648,10 @@ def _finer_grid_reason(metrics, options) -> str:
     its hexes in the boundary layer) or the distance one (``contest_hausdorff``: its staircase comes
     nearer the features); the phrases, or "" when it is not (or ``metrics`` are not a mesh's). A finer
     grid does not lift a minimum (the README), so a min miss does not ask for one."""
-    min_goal, mean_goal, haus_goal = (options[k] for k in ("contest_min_sj", "contest_mean_sj",
-                                                            "contest_hausdorff"))
-    if (metrics.get("hex.inverted", 0) or "hex.min_scaled_jacobian" not in metrics
-            or metrics["hex.min_scaled_jacobian"] < min_goal):
+    missed = targets.misses(metrics, options)
+    if not missed or "hex.inverted" in missed or "hex.min_scaled_jacobian" in missed:
         return ""
-    missed = []
-    mean, haus = metrics["hex.mean_scaled_jacobian"], metrics.get("hex.hausdorff_rel")
-    if mean_goal > 0 and mean < mean_goal:
-        missed.append(f"hex.mean_scaled_jacobian {mean:.3g} is below pipeline.contest_mean_sj = {mean_goal:g}")
-    if haus is not None and haus_goal > 0 and haus > haus_goal:
-        missed.append(f"hex.hausdorff_rel {haus:.3g} is above pipeline.contest_hausdorff = {haus_goal:g}")
-    return f"{' and '.join(missed)}, the min scaled Jacobian target met" if missed else ""
+    return f"{' and '.join(missed.values())}, the min scaled Jacobian target met"
 
 
 def _contest_reasons(metrics, options) -> list[str]:
@@ -683,22 +671,6 @@ def grid_follows_voxelize(config) -> dict:
     if not any(vox.get(k, 0) > 0 for k in registry.SIZE_PARAMS):
         return config
     return {**config, registry.FALLBACK.name: dict(grid, **{k: vox.get(k, 0) for k in registry.SIZE_PARAMS})}
-
-
-def _quality(metrics) -> SimpleNamespace:
-    """The hex-quality figures that :func:`stages.postprocess.closer_to_targets` compares, from stage
-    ``metrics`` (no Hausdorff distance: None)."""
-    return SimpleNamespace(inverted=metrics.get("hex.inverted", 0),
-                           min_scaled_jacobian=metrics["hex.min_scaled_jacobian"],
-                           mean_scaled_jacobian=metrics["hex.mean_scaled_jacobian"],
-                           hausdorff_rel=metrics.get("hex.hausdorff_rel"))
-
-
-def _contest_targets(options) -> dict:
-    """The targets that the comparison of the polycube and the grid mesh scores against, from the
-    ``pipeline`` options ``contest_min_sj``, ``contest_mean_sj`` and ``contest_hausdorff``."""
-    return {"min_sj": options["contest_min_sj"], "mean_sj": options["contest_mean_sj"],
-            "hausdorff": options["contest_hausdorff"]}
 
 
 def _contest_verdict(grid_row, poly_row) -> str:

@@ -902,14 +902,15 @@ def test_no_finer_tets_when_the_targets_are_met_or_it_is_off(toy_retry):
     assert not (out / "other_tets").exists()
 
 
-def test_the_finer_tets_target_misses_name_each_target():
-    from pipeline import finer_tets
+def test_the_target_misses_name_each_target():
+    from pipeline import targets
 
     options = {"contest_min_sj": 0.3, "contest_mean_sj": 0.9, "contest_hausdorff": 0.01}
     good = {"hex.min_scaled_jacobian": 0.5, "hex.mean_scaled_jacobian": 0.95, "hex.hausdorff_rel": 0.009}
-    assert finer_tets.target_misses(good, options) == [] and finer_tets.target_misses({}, options) == []
-    bad = finer_tets.target_misses({"hex.min_scaled_jacobian": 0.2, "hex.mean_scaled_jacobian": 0.85,
+    assert targets.misses(good, options) == {} and targets.misses({}, options) == {}
+    bad = targets.misses({"hex.min_scaled_jacobian": 0.2, "hex.mean_scaled_jacobian": 0.85,
                                     "hex.hausdorff_rel": 0.02, "hex.inverted": 3}, options)
-    assert bad[0] == "3 inverted hexes" and len(bad) == 4
-    assert "0.2 is below pipeline.contest_min_sj = 0.3" in bad[1] and "contest_hausdorff" in bad[3]
-    assert finer_tets.target_misses({**good, "hex.hausdorff_rel": 0.5}, {**options, "contest_hausdorff": 0}) == []
+    assert list(bad) == ["hex.inverted", "hex.min_scaled_jacobian", "hex.mean_scaled_jacobian", "hex.hausdorff_rel"]
+    assert bad["hex.inverted"] == "3 inverted hexes"
+    assert "0.2 is below pipeline.contest_min_sj = 0.3" in bad["hex.min_scaled_jacobian"]
+    assert targets.misses({**good, "hex.hausdorff_rel": 0.5}, {**options, "contest_hausdorff": 0}) == {}
