@@ -155,9 +155,8 @@ def _cmd_cache(args) -> int:
                 removed += 1
             folder.with_name(f"{folder.name}.failed.json").unlink(missing_ok=True)  # a remembered failure
     if registry.TET_STAGE in names and start <= names.index(registry.TET_STAGE):
-        from .runner import TET_REFINEMENT_FILE
-
         from .finer_tets import forget
+        from .runner import TET_REFINEMENT_FILE
 
         (out / TET_REFINEMENT_FILE).unlink(missing_ok=True)  # the finer tet parameters go with the tets
         forget(out)  # and so does the other attempt, made from other tets
@@ -191,6 +190,15 @@ _COMMANDS = {"run": _cmd_run, "status": _cmd_status, "config": _cmd_config, "cac
 def _shorten(message, limit=200):
     """``message`` cut to ``limit`` characters with an ellipsis (the whole of it is in summary.json)."""
     return message if len(message) <= limit else message[:limit - 1] + "…"
+
+
+def _figures(info, prefix) -> str:
+    """"min / mean SJ 0.500 / 0.899, Hausdorff 0.92 %" of the other mesh, from its ``hex.*`` entries under
+    ``prefix`` in ``info``."""
+    nan = float("nan")
+    return (f"min / mean SJ {info.get(prefix + 'hex.min_scaled_jacobian', nan):.3f} / "
+            f"{info.get(prefix + 'hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
+            f"{100 * info.get(prefix + 'hex.hausdorff_rel', nan):.2f} %")
 
 
 class _ProgressHooks:
@@ -264,12 +272,8 @@ class _ProgressHooks:
                                "keeping the coarser grid mesh.")
         else:
             other = "coarser" if info["finer_grid.kept"] == "finer" else "finer"
-            nan = float("nan")
-            self.console.print(f"Kept the {info['finer_grid.kept']} grid mesh; the {other} one (min / mean SJ "
-                               f"{info.get('finer_grid.other.hex.min_scaled_jacobian', nan):.3f} / "
-                               f"{info.get('finer_grid.other.hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
-                               f"{100 * info.get('finer_grid.other.hex.hausdorff_rel', nan):.2f} %) is in "
-                               f"{info['finer_grid.other_folder']}.")
+            self.console.print(f"Kept the {info['finer_grid.kept']} grid mesh; the {other} one "
+                               f"({_figures(info, 'finer_grid.other.')}) is in {info['finer_grid.other_folder']}.")
 
     def finer_tets(self, info):
         from rich.markup import escape
@@ -289,12 +293,8 @@ class _ProgressHooks:
                                "keeping the first one.")
         else:
             other = "coarser" if info["finer_tets.kept"] == "finer" else "finer"
-            nan = float("nan")
             self.console.print(f"Kept the mesh from the {info['finer_tets.kept']} tets; the one from the {other} "
-                               f"tets (min / mean SJ {info.get('finer_tets.other.hex.min_scaled_jacobian', nan):.3f}"
-                               f" / {info.get('finer_tets.other.hex.mean_scaled_jacobian', nan):.3f}, Hausdorff "
-                               f"{100 * info.get('finer_tets.other.hex.hausdorff_rel', nan):.2f} %) is in "
-                               f"{info['finer_tets.other_folder']}.")
+                               f"tets ({_figures(info, 'finer_tets.other.')}) is in {info['finer_tets.other_folder']}.")
 
     def alongside(self, n_inverted):
         if not self.quiet:

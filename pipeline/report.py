@@ -361,7 +361,7 @@ def _page(out, found, found_live, stale, expected, missing, failure, summary, st
                  f"{_e(refined.get('pipeline.refined_after', ''))}")
     retried = reports.read_finer_tets(out)
     if retried:
-        text += f"<br>The first attempt's {_e(retried.get('finer_tets.reason', '').removeprefix('the '))}"
+        text += f"<br>The first attempt missed a target ({_e(retried.get('finer_tets.reason', ''))})"
         if "finer_tets.error" in retried:
             text += (f", so the run was tried again from finer tets, which failed (<code>"
                      f"{_e(retried['finer_tets.error'])}</code>); the first attempt is kept.")

@@ -806,7 +806,7 @@ def test_nothing_runs_alongside_on_one_core(toy_alongside, monkeypatch):
     assert toy_stages.FALLBACK_CALLS["g"] == 1 and _route(out / "03_c") == 0.5
 
 
-def test_the_console_names_the_other_grid_meshs_figures():
+def test_the_console_names_the_other_meshs_figures():
     from rich.console import Console
 
     from pipeline import cli
@@ -818,9 +818,17 @@ def test_the_console_names_the_other_grid_meshs_figures():
     hooks.finer_grid({"finer_grid.kept": "finer", "finer_grid.other_folder": "08_postprocess_other_grid",
                       "finer_grid.other.hex.min_scaled_jacobian": 0.5, "finer_grid.other.hex.mean_scaled_jacobian": 0.899,
                       "finer_grid.other.hex.hausdorff_rel": 0.0092})
-    text = console.export_text()
+    hooks.finer_tets({"finer_tets.reason": "the mesh's hex.min_scaled_jacobian 0.201 is below pipeline.contest_min_sj",
+                      "finer_tets.other_folder": "other_tets", "pipeline.tet_edge_factor": 0.769})
+    hooks.finer_tets({"finer_tets.kept": "finer", "finer_tets.other_folder": "other_tets",
+                      "finer_tets.other.hex.min_scaled_jacobian": 0.201, "finer_tets.other.hex.mean_scaled_jacobian": 0.907,
+                      "finer_tets.other.hex.hausdorff_rel": 0.0088})
+    text = " ".join(console.export_text().split())
     assert "0.899 is below pipeline.contest_mean_sj" in text and "grid_target_refinements = 0" in text
     assert "the coarser one (min / mean SJ 0.500 / 0.899, Hausdorff 0.92 %) is in 08_postprocess_other_grid" in text
+    assert "0.201 is below pipeline.contest_min_sj; meshing again from a tet mesh with edges 0.77 x as long" in text
+    assert ("Kept the mesh from the finer tets; the one from the coarser tets (min / mean SJ 0.201 / 0.907, "
+            "Hausdorff 0.88 %) is in other_tets") in text
 
 
 @pytest.fixture
