@@ -5,6 +5,7 @@ comma-separated list of model stems) to run more of ../shared/data/surfaces.
 """
 import json
 import os
+import re
 
 import pytest
 
@@ -42,6 +43,30 @@ def test_builtin_model_meshes_and_second_run_is_all_cache(tmp_path, capsys):
     err = capsys.readouterr().err
     n = len(registry.names()) + 1
     assert f"{n}/{n} stages from cache" in " ".join(err.split())
+
+
+def test_a_run_that_misses_a_target_is_tried_again_from_finer_tets(tmp_path, capsys):
+    """The built-in model against a min SJ target no mesh of it meets: the whole pipeline runs once more
+    from finer tets into other_tets, the attempt nearer the target is kept, and a rerun computes
+    nothing."""
+    _require_full_pipeline()
+    out = tmp_path / "default"
+    args = ["run", "--out", str(out), "-q", "--set", "pipeline.contest_min_sj=1", "--set",
+            "pipeline.compare_grid_below=0"]  # the polycube mesh alone, on each tet mesh
+    assert cli.main(args) == 0
+    s = _summary(out)
+    assert s["finer_tets.kept"] in ("finer", "coarser") and s["hex.inverted"] == 0
+    assert "contest_min_sj = 1" in s["finer_tets.reason"] and (out / "other_tets" / "summary.json").is_file()
+    other = _summary(out / "other_tets")
+    kept_tets, other_tets = s["tetrahedralize.n_tets"], other["tetrahedralize.n_tets"]
+    assert (kept_tets > other_tets) == (s["finer_tets.kept"] == "finer")  # the finer tets: more of them
+    assert s["finer_tets.other.hex.min_scaled_jacobian"] == other["hex.min_scaled_jacobian"]
+    assert s["hex.min_scaled_jacobian"] >= other["hex.min_scaled_jacobian"]  # what the score compares here
+    assert (out / f"{len(registry.names()):02d}_postprocess" / "hex.vtu").is_file()
+    capsys.readouterr()
+    assert cli.main(args) == 0 and _summary(out)["hex.min_scaled_jacobian"] == s["hex.min_scaled_jacobian"]
+    cached = re.search(r"(\d+)/(\d+) stages from cache", " ".join(capsys.readouterr().err.split()))
+    assert cached and cached.group(1) == cached.group(2) and int(cached.group(1)) > len(registry.names())
 
 
 def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_path):
