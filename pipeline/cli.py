@@ -260,10 +260,8 @@ class _ProgressHooks:
         if self.quiet:
             return
         if "finer_grid.kept" not in info:
-            from . import registry
-
             self.console.print(f"[yellow]The grid mesh's {info['finer_grid.reason']}[/yellow]; meshing again with "
-                               f"cells {registry.GRID_TARGET_REFINEMENT:.2f} x as large "
+                               f"cells {info['finer_grid.cell_factor']:.2f} x as large "
                                "(pipeline.grid_target_refinements = 0 turns this off).")
         elif "finer_grid.error" in info:
             from rich.markup import escape

@@ -59,13 +59,16 @@ def pipeline_options(*, fallback: typing.Literal["grid", "none"] = "grid", grid_
     grid_target_refinements : int
         When the run's mesh is a grid mesh with no inverted hex that meets the min scaled Jacobian
         target (``contest_min_sj``) but not the mean one (``contest_mean_sj``) or the distance one
-        (``contest_hausdorff``), the grid route runs again with 4/3 x the cells
-        (:data:`pipeline.registry.GRID_TARGET_REFINEMENT`), and the mesh nearer the targets is kept (as
-        the comparison below scores them; the other one in the ``_other_grid`` twins of the gridmesh and
-        postprocess folders, the summary's ``finer_grid.*`` entries). The grid's staircase rounds the
-        features that no grid plane follows by a share of a cell, and its boundary layer, the hexes
-        below the mean, is a smaller share of a finer mesh: hexme_i04o_m4's grid mesh 0.446 / 0.915 /
-        1.51 % -> 0.400 / 0.918 / 0.95 %, hexme_i05o_m5's 0.500 / 0.899 / 0.92 % -> 0.500 / 0.907 / 0.91 %.
+        (``contest_hausdorff``), the grid route runs again with finer cells, and the mesh nearer the
+        targets is kept (as the comparison below scores them; the other one in the ``_other_grid`` twins
+        of the gridmesh and postprocess folders, the summary's ``finer_grid.*`` entries). The grid's
+        staircase rounds the features that no grid plane follows by a share of a cell, and its boundary
+        layer, the hexes below the mean, is a smaller share of a finer mesh. The cells are 0.91 x as
+        large (4/3 x the cells) for a mean miss, and as much smaller as the distance is over 0.95 x its
+        target down to 0.75 x (2.4 x the cells; :func:`pipeline.registry.grid_target_factor`,
+        ``finer_grid.cell_factor``): hexme_i04o_m4's grid mesh 0.480 / 0.914 / 1.35 % -> 0.404 / 0.935 /
+        0.84 % at 0.75 x (1.25 % at 0.91 x), hexme_i05o_m5's 0.500 / 0.899 / 0.92 % -> 0.460 / 0.908 /
+        0.94 %.
         A min miss does not ask for it: the finer grid mesh's minimum was lower on hexme_i04o_m4 and
         cinolib_bunny (see the README). 0: no finer grid; at most 1.
     tet_refinements : int

@@ -101,8 +101,25 @@ RAW_INVERTED = "mapback.n_inverted"
 GRID_REFINEMENT = 0.6
 
 #: cell size of the finer grid mesh made when the grid mesh misses the mean SJ or the distance target only
-#: (4/3 x the cells; ``pipeline.grid_target_refinements``), relative to its own
+#: (``pipeline.grid_target_refinements``), relative to its own: at most (4/3 x the cells; a mean miss,
+#: or a distance just over its target) and at least (2.4 x the cells: time and memory)
 GRID_TARGET_REFINEMENT = 0.75 ** (1.0 / 3.0)
+GRID_TARGET_REFINEMENT_MIN = 0.75
+
+#: the distance the finer grid mesh aims at, relative to the target: the staircase's distance to the
+#: input's features shrinks with the cell size, not exactly
+GRID_DISTANCE_MARGIN = 0.95
+
+
+def grid_target_factor(hausdorff: float | None, goal: float) -> float:
+    """Cell size of the finer grid mesh relative to a grid mesh at ``hausdorff`` from the input (over the
+    bbox diagonal; None: not measured) for a distance target ``goal`` (0: none): as much smaller as the
+    distance is over :data:`GRID_DISTANCE_MARGIN` x the goal, between :data:`GRID_TARGET_REFINEMENT_MIN`
+    and :data:`GRID_TARGET_REFINEMENT`. hexme_i04o_m4's grid mesh at 1.35 % of the diagonal: 0.91 x the
+    cells' size gave 1.25 %, 0.83 x 0.99 %, 0.75 x 0.84 % (the same tets)."""
+    if hausdorff is None or not goal > 0 or hausdorff <= goal:
+        return GRID_TARGET_REFINEMENT
+    return min(GRID_TARGET_REFINEMENT, max(GRID_TARGET_REFINEMENT_MIN, GRID_DISTANCE_MARGIN * goal / hausdorff))
 
 #: the parameters of :data:`FALLBACK` that :func:`refine_fallback` changes
 REFINED_PARAMS = ("size", "target_count")
@@ -115,7 +132,7 @@ SIZE_PARAMS = REFINED_PARAMS + ("min_count",)
 def refine_fallback(params: dict, metrics: dict, factor: float = GRID_REFINEMENT) -> dict:
     """Parameters of :data:`FALLBACK` for a mesh with cells ``factor`` x as large as the one whose
     ``metrics`` are given (a stage after it failed on that mesh: parts thinner than a cell fold there;
-    or, :data:`GRID_TARGET_REFINEMENT`, its staircase rounds the input's features too far or its boundary
+    or, :func:`grid_target_factor`, its staircase rounds the input's features too far or its boundary
     layer pulls the mean down)."""
     return dict(params, size=factor * float(metrics["gridmesh.size"]), target_count=0)
 

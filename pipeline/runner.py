@@ -331,7 +331,7 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         hooks.end(kept)
 
     def finer_grid_chain():
-        """The grid route's chain with :data:`registry.GRID_TARGET_REFINEMENT` x the cell size, when the
+        """The grid route's chain with :func:`registry.grid_target_factor` x the cell size, when the
         run's mesh, just filed, is a grid mesh that :func:`_finer_grid_reason` finds short of a target a
         finer grid comes nearer and ``pipeline.grid_target_refinements`` allows it (the coarser mesh is
         held aside); else None."""
@@ -344,10 +344,11 @@ def _run(source, out, config, *, until, only, force, hooks, memo, prior, side) -
         target_refinements_left -= 1
         grid = next(r for r in reversed(rows) if r.name == registry.FALLBACK.name)
         coarser = (grid, config[registry.FALLBACK.name], kept, len(rows))
-        finer = registry.refine_fallback(config[registry.FALLBACK.name], grid.metrics,
-                                         factor=registry.GRID_TARGET_REFINEMENT)
+        factor = registry.grid_target_factor(kept.metrics.get("hex.hausdorff_rel"),
+                                             config["pipeline"]["contest_hausdorff"])
+        finer = registry.refine_fallback(config[registry.FALLBACK.name], grid.metrics, factor=factor)
         config = {**config, registry.FALLBACK.name: finer}
-        finer_info["finer_grid.reason"] = reason
+        finer_info.update({"finer_grid.reason": reason, "finer_grid.cell_factor": factor})
         getattr(hooks, "finer_grid", lambda *_: None)(finer_info)  # optional hook
         chain = list(registry.with_fallback(tuple(chosen)))
         return chain[[s.name for s in chain].index(registry.FALLBACK.name):]

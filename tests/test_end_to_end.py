@@ -95,7 +95,8 @@ def test_a_polycube_mesh_below_the_quality_floor_gives_way_to_the_grid_mesh(tmp_
     assert finer["finer_grid.other.hex.count"] > 0 and (out / "08_postprocess_other_grid" / "hex.vtu").is_file()
     sizes = sorted(json.loads((out / f / "metrics.json").read_text())["gridmesh.size"]
                    for f in ("07_gridmesh", "07_gridmesh_other_grid"))
-    assert sizes[0] == pytest.approx(registry.GRID_TARGET_REFINEMENT * sizes[1])
+    assert sizes[0] == pytest.approx(finer["finer_grid.cell_factor"] * sizes[1])
+    assert finer["finer_grid.cell_factor"] == registry.GRID_TARGET_REFINEMENT_MIN  # twice the distance: the finest
     assert cli.main(["run", "--out", str(out), "-q", "--set", "pipeline.min_polycube_sj=0"]) == 0
     assert "fallback.used" not in _summary(out)
 

@@ -574,6 +574,7 @@ def test_a_grid_mesh_that_misses_the_distance_only_is_made_again_finer(toy_finer
     assert summary["finer_grid.kept"] == "finer" and summary["hex.hausdorff_rel"] == pytest.approx(0.045)
     assert summary["finer_grid.other.hex.hausdorff_rel"] == pytest.approx(0.05) and summary["g.value"] == pytest.approx(0.45)
     assert "above pipeline.contest_hausdorff = 0.045" in summary["finer_grid.reason"]
+    assert summary["finer_grid.cell_factor"] == pytest.approx(registry.grid_target_factor(0.05, 0.045))
     assert summary["finer_grid.other_folder"] == "03_c_other_grid"
     page = (out / "report.html").read_text()
     assert "ran again with finer cells" in page and "other grid" in page
@@ -649,6 +650,16 @@ def test_a_grid_mesh_that_beat_the_polycube_mesh_is_made_again_finer_too(toy_fin
 
     assert cli.main(["cache", "clear", "b", "--out", str(out)]) == 0  # both grid meshes go with the rest
     assert not list(out.glob("02_*")) and not list(out.glob("03_*")) and (out / "01_a").is_dir()
+
+
+def test_the_finer_grid_is_as_much_finer_as_the_distance_asks():
+    coarsest, finest = registry.GRID_TARGET_REFINEMENT, registry.GRID_TARGET_REFINEMENT_MIN
+    assert registry.grid_target_factor(None, 0.01) == coarsest  # a mean miss: the smallest step
+    assert registry.grid_target_factor(0.009, 0.01) == coarsest and registry.grid_target_factor(0.02, 0) == coarsest
+    assert registry.grid_target_factor(0.0101, 0.01) == coarsest  # just over: the smallest step still
+    assert registry.grid_target_factor(0.0125, 0.01) == pytest.approx(registry.GRID_DISTANCE_MARGIN / 1.25)
+    assert registry.grid_target_factor(0.05, 0.01) == finest  # far over: no more than 2.4 x the cells
+    assert finest < registry.GRID_DISTANCE_MARGIN / 1.25 < coarsest
 
 
 def test_the_finer_grid_mesh_is_made_for_a_mean_or_distance_miss_only():
@@ -814,7 +825,8 @@ def test_the_console_names_the_other_meshs_figures():
     console = Console(record=True, width=200)
     hooks = cli._ProgressHooks(console, quiet=True)
     hooks.quiet = False  # no progress display, the messages only
-    hooks.finer_grid({"finer_grid.reason": "hex.mean_scaled_jacobian 0.899 is below pipeline.contest_mean_sj = 0.9"})
+    hooks.finer_grid({"finer_grid.reason": "hex.mean_scaled_jacobian 0.899 is below pipeline.contest_mean_sj = 0.9",
+                      "finer_grid.cell_factor": 0.908})
     hooks.finer_grid({"finer_grid.kept": "finer", "finer_grid.other_folder": "08_postprocess_other_grid",
                       "finer_grid.other.hex.min_scaled_jacobian": 0.5, "finer_grid.other.hex.mean_scaled_jacobian": 0.899,
                       "finer_grid.other.hex.hausdorff_rel": 0.0092})
@@ -825,6 +837,7 @@ def test_the_console_names_the_other_meshs_figures():
                       "finer_tets.other.hex.hausdorff_rel": 0.0088})
     text = " ".join(console.export_text().split())
     assert "0.899 is below pipeline.contest_mean_sj" in text and "grid_target_refinements = 0" in text
+    assert "meshing again with cells 0.91 x as large" in text
     assert "the coarser one (min / mean SJ 0.500 / 0.899, Hausdorff 0.92 %) is in 08_postprocess_other_grid" in text
     assert "0.201 is below pipeline.contest_min_sj; meshing again from a tet mesh with edges 0.77 x as long" in text
     assert ("Kept the mesh from the finer tets; the one from the coarser tets (min / mean SJ 0.201 / 0.907, "
