@@ -16,7 +16,7 @@ import scipy.sparse as sp
 
 from .mesh import checks, labels, refine, sparse, strict
 from .mesh import untangle as elliptic
-from .mesh.adjacency import grow_vertices
+from .mesh.adjacency import edge_keys, grow_vertices
 from .mesh.errors import InvalidLabelingError, InvalidMeshError, UntangleError, first
 from .mesh.fit_rotations import fit_rotations
 from .mesh.labeling_graph import charts, labeling_graph
@@ -479,8 +479,7 @@ def _longest_allowed(X, S, pairs, allowed_keys, n):
 def _face_edge_keys(F, n):
     """(3 nF,) undirected key of every face edge, edge j of all faces after edge j - 1 (so ``np.tile(L, 3)``
     labels them)."""
-    fe = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
-    return fe[:, 0] * n + fe[:, 1]
+    return edge_keys(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), n)
 
 
 def _split_frozen(X, T, F, L, attributes, frozen, frozen_faces):
@@ -490,7 +489,7 @@ def _split_frozen(X, T, F, L, attributes, frozen, frozen_faces):
     n = len(X)
     fkey = _face_edge_keys(F, n)
     bkeys = np.unique(fkey)
-    tet_keys = np.unique(np.sort(T[:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64) @ [n, 1])
+    tet_keys = np.unique(edge_keys(T[:, refine.TET_EDGE_PAIRS].reshape(-1, 2), n))
     E, has = _longest_allowed(X, T[frozen], refine.TET_EDGE_PAIRS, np.setdiff1d(tet_keys, bkeys), n)
     # chart-interior boundary edges: both adjacent faces carry the same label
     lab = np.tile(L, 3)
