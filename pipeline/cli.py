@@ -100,6 +100,7 @@ def _cmd_run(args) -> int:
     finally:
         hooks.close()
     _timing_table(console, result)
+    _worst_hex_note(console, result.out)
     return EXIT_OK
 
 
@@ -345,6 +346,15 @@ def _timing_table(console, result):
     table.caption = f"{hits}/{len(result.rows)} stages from cache; {total:.1f} s computed this run" + (
         f" ({side:.1f} s of it alongside, on a second core)" if side else "")
     console.print(table)
+
+
+def _worst_hex_note(console, out):
+    from .files import read_json
+    from .targets import worst_hex_note
+
+    note = worst_hex_note(read_json(Path(out) / "summary.json") or {})
+    if note:
+        console.print(note)
 
 
 if __name__ == "__main__":

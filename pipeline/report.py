@@ -17,6 +17,7 @@ from pathlib import Path
 from . import cache, reports
 from .errors import ConfigError
 from .files import write_text
+from .targets import worst_hex_note
 
 REPORT = "report.html"
 #: optional ``{"stage", "error", "message"}`` left in a run folder by a batch run whose stage failed
@@ -243,7 +244,9 @@ def _headline(summary):
                      f'<div class="k">{_e(label)}</div></div>')
     if not cards:
         return ""
-    return '<section><h2>Hex quality</h2><div class="cards">' + "".join(cards) + "</div></section>"
+    note = worst_hex_note(summary)
+    note = f'<p>{_e(note)}</p>' if note else ""
+    return '<section><h2>Hex quality</h2><div class="cards">' + "".join(cards) + "</div>" + note + "</section>"
 
 
 def _stage_table(found, expected, status, stale):

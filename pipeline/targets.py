@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+from stages.mesh.sharp_edges import angle_bounds
 from stages.postprocess import closer_to_targets
 
 #: the figures of the mesh not kept that the summary keeps (``contest.runner_up.<metric>``,
@@ -52,3 +53,24 @@ def misses(metrics, options) -> dict[str, str]:
             continue
         missed[metric] = f"{metric} {value:.3g} is {'below' if higher else 'above'} pipeline.{option} = {goal:g}"
     return missed
+
+
+#: the worst hex's input edge explains its minimum when sharper than this (degrees): at a right angle the
+#: bounds (1 alone, 0.71 under a padding layer) say nothing about a miss
+SHARP_EDGE_DEG = 90.0
+
+
+def worst_hex_note(metrics) -> str | None:
+    """A sentence on where the minimum of the mesh in ``metrics`` (a run's summary or postprocess
+    metrics) is and what bounds it, when its worst hex has a corner on an input edge sharper than
+    :data:`SHARP_EDGE_DEG`; None otherwise."""
+    degrees = metrics.get("postprocess.worst_hex_edge_deg")
+    center = metrics.get("postprocess.worst_hex_center")
+    if degrees is None or degrees >= SHARP_EDGE_DEG or not center:
+        return None
+    alone, padded = angle_bounds(degrees)
+    where = ", ".join(f"{c:.3g}" for c in center)
+    return (f"The worst hex (scaled Jacobian {metrics.get('hex.min_scaled_jacobian', float('nan')):.3f}, at "
+            f"({where})) has a corner on an input edge of {degrees:.1f}\u00b0: there a hex has at most "
+            f"sin \u03b8 = {alone:.2f} with its faces on the two sides of the edge, and sin \u03b8/2 = {padded:.2f} "
+            "where a padding layer wraps it.")

@@ -24,6 +24,7 @@ from .mesh.adjacency import grow_vertices
 from .mesh import untangle as ut
 from .mesh.hex_quality import CORNER_NEIGHBOURS, corner_jacobians, scaled_jacobian
 from .mesh.projection import SurfaceProjector
+from .mesh.sharp_edges import interior_dihedrals
 from .mesh.simplices import face_normals
 
 
@@ -160,15 +161,9 @@ def knife_edges(X, F, E):
     """The edges ``E`` (of the closed, outward surface (X, F)) that are knife edges: convex, with an
     interior angle below :data:`KNIFE_ANGLE_DEG`."""
     E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
-    emap = adjacency.edge_map(F)
-    E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
-    row = np.searchsorted(adjacency.edge_keys(emap.E, len(X)), adjacency.edge_keys(E, len(X)))
-    f0, f1 = E2F[row, 0], np.maximum(E2F[row, 1], 0)
-    N, _ = face_normals(X, F)
-    apart = np.einsum("ij,ij->i", N[f0], N[f1]) < -np.cos(np.radians(KNIFE_ANGLE_DEG))
-    third = np.asarray(F, dtype=np.int64)[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
-    convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
-    return E[apart & convex]
+    edges, degrees = interior_dihedrals(X, F)
+    knives = adjacency.edge_keys(edges[degrees < KNIFE_ANGLE_DEG], len(X))
+    return E[np.isin(adjacency.edge_keys(E, len(X)), knives)]
 
 
 def relax_slid_surface(P, H, moved, projector, *, sweeps: int = 10, step: float = 0.5, rings: int = 1):

@@ -57,10 +57,11 @@ from .mesh.hex_quality import (hausdorff_rel, quads_to_triangles, relative_hausd
                                scaled_jacobian, surface_diagonal, surface_distances, surface_samples,
                                vertex_min_jacobian)
 from .mesh.projection import ON_FACE, ON_FEATURE, SurfaceProjector
+from .mesh.sharp_edges import sharpest_edge_at
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 41
+VERSION = 42
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,10 @@ class PostprocessMetrics:
     n_feature_points: int       # hex boundary points on sharp feature curves
     n_corner_points: int        # hex boundary points fixed at feature corners
     thin_padding: bool = False  # the kept mesh has the thinner layer (thin_padding_offset)
+    #: where the minimum is: the worst hex's centroid, and the interior angle of the sharpest convex input
+    #: edge one of its corners lies on (180: none), which bounds it (:mod:`stages.mesh.sharp_edges`)
+    worst_hex_center: tuple = ()
+    worst_hex_edge_deg: float = 180.0
 
 
 @dataclass(frozen=True)
@@ -406,9 +411,19 @@ def postprocess(
         n_feature_points=int(np.sum(best["kind"] == 1)),
         n_corner_points=int(np.sum(best["kind"] == 2)),
         thin_padding=bool(best.get("thin", False)),
+        **_worst_hex(best["P"], best["H"], best["sj"], X, F),
     )
     return PostprocessResult(P=np.ascontiguousarray(best["P"]), H=np.ascontiguousarray(best["H"], dtype=np.int32),
                              sj=np.ascontiguousarray(best["sj"]), metrics=metrics)
+
+
+def _worst_hex(P, H, sj, X, F):
+    """The worst_hex_* metrics of the mesh (P, H) with scaled Jacobians ``sj`` (none for no hexes)."""
+    if not len(H):
+        return {}
+    w = int(np.argmin(sj))
+    return dict(worst_hex_center=tuple(float(c) for c in P[H[w]].mean(axis=0)),
+                worst_hex_edge_deg=sharpest_edge_at(P, H[w], X, F))
 
 
 #: the best candidate's minimum scaled Jacobian below which a thinner full layer is tried too

@@ -172,3 +172,10 @@ def test_report_renders_in_headless_chromium(toy_run, tmp_path):
     img = matplotlib.image.imread(shot)
     assert img.shape[:2] == (1600, 1280)
     assert img[..., :3].std() > 0.05   # not a blank page
+
+
+def test_the_hex_quality_section_says_where_a_sharp_edge_bounds_the_minimum():
+    summary = {"hex.min_scaled_jacobian": 0.212, "postprocess.worst_hex_center": [1.0, 2.0, 3.0],
+               "postprocess.worst_hex_edge_deg": 38.4}
+    assert "has a corner on an input edge of 38.4" in report._headline(summary)
+    assert "input edge" not in report._headline(dict(summary, **{"postprocess.worst_hex_edge_deg": 180.0}))

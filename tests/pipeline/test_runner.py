@@ -935,3 +935,15 @@ def test_the_target_misses_name_each_target():
     assert bad["hex.inverted"] == "3 inverted hexes"
     assert "0.2 is below pipeline.contest_min_sj = 0.3" in bad["hex.min_scaled_jacobian"]
     assert targets.misses({**good, "hex.hausdorff_rel": 0.5}, {**options, "contest_hausdorff": 0}) == {}
+
+
+def test_the_worst_hex_note_names_the_sharp_edge_and_its_bounds():
+    from pipeline import targets
+
+    summary = {"hex.min_scaled_jacobian": 0.212, "postprocess.worst_hex_center": [1.872, 2.731, 0.452],
+               "postprocess.worst_hex_edge_deg": 38.4}
+    note = targets.worst_hex_note(summary)
+    assert "0.212" in note and "(1.87, 2.73, 0.452)" in note and "38.4\u00b0" in note
+    assert "= 0.62" in note and "= 0.33" in note  # sin 38.4 and sin 19.2 degrees
+    assert targets.worst_hex_note(dict(summary, **{"postprocess.worst_hex_edge_deg": 90.0})) is None
+    assert targets.worst_hex_note({"hex.min_scaled_jacobian": 0.5}) is None  # an older run: no such figures

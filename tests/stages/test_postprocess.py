@@ -57,6 +57,9 @@ def test_box_with_padding_keeps_high_quality(box):
     # the mitred layer at a box corner is a cube corner cut at 45 degrees: SJ 1/sqrt(3) there
     assert p.metrics.hex.min_scaled_jacobian >= 0.55
     assert p.metrics.hex.hausdorff_rel < 1e-9  # the new boundary is the old one, on the box
+    # the worst hexes are the layer's at the box's corners and edges, on the box's 90 degree edges
+    assert p.metrics.worst_hex_edge_deg == pytest.approx(90.0)
+    assert np.all((np.asarray(p.metrics.worst_hex_center) > X.min(0)) & (np.asarray(p.metrics.worst_hex_center) < X.max(0)))
 
 
 def test_curved_fake_polycube(curved):

@@ -1,0 +1,65 @@
+"""Interior dihedral angles of a closed surface's edges, and what its sharp edges cost the hexes along them.
+
+A hex with a corner on a convex edge of interior angle theta, its faces on the two sides of the edge,
+has a scaled Jacobian of at most sin(theta) there; where a padding layer wraps the edge, the two layer
+hexes share the angle and each gets at most sin(theta / 2). hexme_n10o's cylindrical hole leaves its
+torus at 29-38 degrees: a padded mesh that follows that rim has hexes of at most 0.25-0.33 there (the
+bench's worst hex, 0.212, has a corner on its 38 degree stretch), and an unpadded or selectively padded
+one loses more at the polycube edges on the smooth cylinder and torus (postprocess of that raw mesh:
+full layer 0.212, selective 0.056, torus-only layer 0.037, none 0.028).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import adjacency
+from .hex_quality import HEX_EDGES
+from .simplices import face_normals
+
+
+def interior_dihedrals(X, F):
+    """(E, degrees): the edges (k, 2) of the closed outward surface (X, F) and the interior dihedral angle
+    at each, in degrees: 180 where flat, below 180 at a convex edge (a knife edge near 0), above at a
+    concave one."""
+    X = np.asarray(X, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    emap = adjacency.edge_map(F)
+    E2F = adjacency.edge_faces(emap.F2E, len(emap.E))
+    E = np.asarray(emap.E, dtype=np.int64)
+    f0, f1 = E2F[:, 0], np.maximum(E2F[:, 1], 0)
+    N, _ = face_normals(X, F)
+    turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N[f0], N[f1]), -1.0, 1.0)))
+    third = F[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
+    convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
+    return E, np.where(convex, 180.0 - turn, 180.0 + turn)
+
+
+#: a hex corner within this x the hex's mean edge length of an input edge counts as on it
+ON_EDGE = 0.25
+
+
+def sharpest_edge_at(P, hex_points, X, F, E=None, degrees=None):
+    """Interior angle (degrees) of the sharpest convex edge of the surface (X, F) that a corner of the hex
+    with points ``hex_points`` (8,) of ``P`` lies on (within :data:`ON_EDGE` of its edge length); 180 when
+    none does. ``E`` and ``degrees`` from :func:`interior_dihedrals`, computed when not given."""
+    if E is None:
+        E, degrees = interior_dihedrals(X, F)
+    convex = degrees < 180.0
+    E, degrees = E[convex], degrees[convex]
+    if not len(E):
+        return 180.0
+    C = np.asarray(P, dtype=np.float64)[np.asarray(hex_points)]
+    reach = ON_EDGE * np.linalg.norm(C[HEX_EDGES[:, 1]] - C[HEX_EDGES[:, 0]], axis=1).mean()
+    A, B = np.asarray(X)[E[:, 0]], np.asarray(X)[E[:, 1]]
+    ab = B - A
+    t = np.clip(np.einsum("cej,ej->ce", C[:, None] - A, ab) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
+    dist = np.linalg.norm(A + t[..., None] * ab - C[:, None], axis=2).min(axis=0)  # (k,) to the nearest corner
+    on = dist <= reach
+    return float(degrees[on].min()) if on.any() else 180.0
+
+
+def angle_bounds(degrees: float) -> tuple[float, float]:
+    """(sin theta, sin theta/2): the best scaled Jacobian of a hex corner on an edge of ``degrees``, alone
+    and under a padding layer that wraps the edge."""
+    theta = np.radians(degrees)
+    return float(np.sin(theta)), float(np.sin(theta / 2.0))
