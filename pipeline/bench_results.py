@@ -3,7 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from stages.mesh.sharp_edges import angle_bounds
+
 from .files import write_json
+from .targets import SHARP_EDGE_DEG
 
 #: how a run that computed nothing reports its peak memory: that of the run that computed its stages
 REMEMBERED_PEAK = " (of the run that computed it)"
@@ -36,6 +39,7 @@ COLUMNS = (
     ("fallback_type", ("fallback.type",)),  # GridMeshBetter: the grid mesh beat a poor polycube mesh
     ("kept", ("contest.kept",)),          # polycube / grid, when a poor polycube mesh met the grid mesh
     ("runner_up_min_sj", ("contest.runner_up.hex.min_scaled_jacobian",)),
+    ("worst_hex_edge_deg", ("postprocess.worst_hex_edge_deg",)),  # the input edge at the worst hex, 180: none
 )
 
 #: the Gregson-style table of RESULTS.md: header -> result column
@@ -164,6 +168,7 @@ def results_markdown(rows, meta, plots) -> str:
                 outcome += " (a finer tet mesh did worse)"
             if r.get("finer_grid") == "finer":
                 outcome += ", on a finer grid for the targets"
+            outcome += _sharp_edge_note(r.get("worst_hex_edge_deg"))
             cells = [_fmt(r.get(col), col) for _, col in GREGSON]
             name = f"[{r['model']}]({r['report']})" if r.get("report") else r["model"]
             lines.append(f"| {name} | " + " | ".join(cells)
@@ -206,6 +211,15 @@ def _outcome(r) -> str:
     if r.get("kept") == "polycube":
         return f"ok, better than the grid mesh (min SJ {_fmt(other)})" if other is not None else "ok (the grid route failed)"
     return "ok"
+
+
+def _sharp_edge_note(degrees) -> str:
+    """The outcome cell's note on the input edge a corner of the worst hex lies on, when it is sharp
+    enough to bound the minimum (:func:`pipeline.targets.worst_hex_note`)."""
+    if degrees is None or degrees >= SHARP_EDGE_DEG:
+        return ""
+    alone, padded = angle_bounds(degrees)
+    return f"; worst hex on a {degrees:.0f}\u00b0 input edge (at most {alone:.2f}, {padded:.2f} padded)"
 
 
 def _grid_kept(r) -> bool:

@@ -198,7 +198,7 @@ def _split_around(X, T, F, L, Y, P, bad_tets, flipped_faces):
     ``flipped_faces``; returns the refined (X, T, F, L, Y, P), P (the failed polycube) interpolated."""
     n = len(X)
     E = np.sort(T[bad_tets][:, refine.TET_EDGE_PAIRS].reshape(-1, 2), axis=1).astype(np.int64)
-    E = np.unique(E[~np.isin(E @ [n, 1], _face_edge_keys(F, n))], axis=0)
+    E = np.unique(E[~np.isin(edge_keys(E, n), _face_edge_keys(F, n))], axis=0)
     if len(E):
         r = refine.split_edges(X, T, F, L, E, attributes=(Y, P))
         X, T, F, L, (Y, P) = r.X, r.T, r.F, r.L, r.attributes

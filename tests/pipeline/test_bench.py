@@ -304,6 +304,20 @@ def test_a_run_on_a_finer_tet_mesh_or_grid_says_so_in_the_results_table():
     assert "| ok (a finer tet mesh did worse) |" in md
 
 
+def test_a_worst_hex_on_a_sharp_input_edge_is_noted_in_the_results_table():
+    from pipeline import bench_results
+
+    rec = {"model": "m", "mode": "on", "success": True, "failed_stage": None, "failure": None,
+           "summary": {"hex.count": 10, "postprocess.worst_hex_edge_deg": 38.4}}
+    row = bench_results.flat_row(rec)
+    assert row["worst_hex_edge_deg"] == 38.4
+    md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
+    assert "| ok; worst hex on a 38\u00b0 input edge (at most 0.62, 0.33 padded) |" in md
+    rec["summary"]["postprocess.worst_hex_edge_deg"] = 90.0  # a right angle bounds nothing
+    md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
+    assert "| ok |" in md
+
+
 def test_sharing_the_tet_mesh_shares_its_refinement_record(tmp_path):
     from pipeline import runner
 
