@@ -38,12 +38,11 @@ def interior_dihedrals(X, F):
 ON_EDGE = 0.25
 
 
-def sharpest_edge_at(P, hex_points, X, F, E=None, degrees=None):
+def sharpest_edge_at(P, hex_points, X, F):
     """Interior angle (degrees) of the sharpest convex edge of the surface (X, F) that a corner of the hex
     with points ``hex_points`` (8,) of ``P`` lies on (within :data:`ON_EDGE` of its edge length); 180 when
-    none does. ``E`` and ``degrees`` from :func:`interior_dihedrals`, computed when not given."""
-    if E is None:
-        E, degrees = interior_dihedrals(X, F)
+    none does."""
+    E, degrees = interior_dihedrals(X, F)
     convex = degrees < 180.0
     E, degrees = E[convex], degrees[convex]
     if not len(E):
