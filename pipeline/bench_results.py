@@ -215,7 +215,7 @@ def _outcome(r) -> str:
 
 def _sharp_edge_note(degrees) -> str:
     """The outcome cell's note on the input edge a corner of the worst hex lies on, when it is sharp
-    enough to bound the minimum (:func:`pipeline.targets.worst_hex_note`)."""
+    enough to bound the minimum (:data:`pipeline.targets.SHARP_EDGE_DEG`, as :func:`~pipeline.targets.worst_hex_note`)."""
     if degrees is None or degrees >= SHARP_EDGE_DEG:
         return ""
     alone, padded = angle_bounds(degrees)

@@ -55,9 +55,10 @@ def misses(metrics, options) -> dict[str, str]:
     return missed
 
 
-#: the worst hex's input edge explains its minimum when sharper than this (degrees): at a right angle the
-#: bounds (1 alone, 0.71 under a padding layer) say nothing about a miss
-SHARP_EDGE_DEG = 90.0
+#: the worst hex's input edge explains its minimum when sharper than this (degrees; sin 37.5 = 0.61 under a
+#: padding layer): near a right angle the bounds (1 alone, 0.71 padded) say nothing about a miss, and the
+#: facets of tessellated CAD edges come at 85-90 (mambo_B0's worst hex, 0.815, on an edge of 89.5)
+SHARP_EDGE_DEG = 75.0
 
 
 def worst_hex_note(metrics) -> str | None:

@@ -313,7 +313,7 @@ def test_a_worst_hex_on_a_sharp_input_edge_is_noted_in_the_results_table():
     assert row["worst_hex_edge_deg"] == 38.4
     md = bench_results.results_markdown([row], {"modes": ["on"]}, {})
     assert "| ok; worst hex on a 38\u00b0 input edge (at most 0.62, 0.33 padded) |" in md
-    rec["summary"]["postprocess.worst_hex_edge_deg"] = 90.0  # a right angle bounds nothing
+    rec["summary"]["postprocess.worst_hex_edge_deg"] = 89.5  # a (tessellated) right angle bounds nothing
     md = bench_results.results_markdown([bench_results.flat_row(rec)], {"modes": ["on"]}, {})
     assert "| ok |" in md
 

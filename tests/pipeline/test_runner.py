@@ -945,5 +945,5 @@ def test_the_worst_hex_note_names_the_sharp_edge_and_its_bounds():
     note = targets.worst_hex_note(summary)
     assert "0.212" in note and "(1.87, 2.73, 0.452)" in note and "38.4\u00b0" in note
     assert "= 0.62" in note and "= 0.33" in note  # sin 38.4 and sin 19.2 degrees
-    assert targets.worst_hex_note(dict(summary, **{"postprocess.worst_hex_edge_deg": 90.0})) is None
+    assert targets.worst_hex_note(dict(summary, **{"postprocess.worst_hex_edge_deg": 89.5})) is None
     assert targets.worst_hex_note({"hex.min_scaled_jacobian": 0.5}) is None  # an older run: no such figures
