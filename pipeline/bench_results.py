@@ -3,10 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from stages.mesh.sharp_edges import angle_bounds
-
 from .files import write_json
-from .targets import SHARP_EDGE_DEG
+from .targets import sharp_edge_bounds
 
 #: how a run that computed nothing reports its peak memory: that of the run that computed its stages
 REMEMBERED_PEAK = " (of the run that computed it)"
@@ -215,10 +213,11 @@ def _outcome(r) -> str:
 
 def _sharp_edge_note(degrees) -> str:
     """The outcome cell's note on the input edge a corner of the worst hex lies on, when it is sharp
-    enough to bound the minimum (:data:`pipeline.targets.SHARP_EDGE_DEG`, as :func:`~pipeline.targets.worst_hex_note`)."""
-    if degrees is None or degrees >= SHARP_EDGE_DEG:
+    enough to bound the minimum (:func:`pipeline.targets.sharp_edge_bounds`)."""
+    bounds = sharp_edge_bounds(degrees)
+    if bounds is None:
         return ""
-    alone, padded = angle_bounds(degrees)
+    alone, padded = bounds
     return f"; worst hex on a {degrees:.0f}\u00b0 input edge (at most {alone:.2f}, {padded:.2f} padded)"
 
 

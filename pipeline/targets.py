@@ -61,15 +61,24 @@ def misses(metrics, options) -> dict[str, str]:
 SHARP_EDGE_DEG = 75.0
 
 
+def sharp_edge_bounds(degrees) -> tuple[float, float] | None:
+    """(sin theta, sin theta/2) of the worst hex's input edge of ``degrees`` (``worst_hex_edge_deg``; None:
+    not measured) when it is sharper than :data:`SHARP_EDGE_DEG`, else None: the rule of every note on it."""
+    if degrees is None or degrees >= SHARP_EDGE_DEG:
+        return None
+    return angle_bounds(degrees)
+
+
 def worst_hex_note(metrics) -> str | None:
     """A sentence on where the minimum of the mesh in ``metrics`` (a run's summary or postprocess
     metrics) is and what bounds it, when its worst hex has a corner on an input edge sharper than
     :data:`SHARP_EDGE_DEG`; None otherwise."""
     degrees = metrics.get("postprocess.worst_hex_edge_deg")
     center = metrics.get("postprocess.worst_hex_center")
-    if degrees is None or degrees >= SHARP_EDGE_DEG or not center:
+    bounds = sharp_edge_bounds(degrees)
+    if bounds is None or not center:
         return None
-    alone, padded = angle_bounds(degrees)
+    alone, padded = bounds
     where = ", ".join(f"{c:.3g}" for c in center)
     return (f"The worst hex (scaled Jacobian {metrics.get('hex.min_scaled_jacobian', float('nan')):.3f}, at "
             f"({where})) has a corner on an input edge of {degrees:.1f}\u00b0: there a hex has at most "
