@@ -11,6 +11,8 @@ full layer 0.212, selective 0.056, torus-only layer 0.037, none 0.028).
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from . import adjacency
 from .hex_quality import HEX_EDGES
@@ -32,6 +34,32 @@ def interior_dihedrals(X, F):
     third = F[f1].sum(axis=1) - E.sum(axis=1)  # the vertex of f1 off the edge
     convex = np.einsum("ij,ij->i", N[f0], X[third] - X[E[:, 0]]) < 0.0  # below the plane of f0
     return E, np.where(convex, 180.0 - turn, 180.0 + turn)
+
+
+def closed_sharp_loops(X, F, below: float = 135.0):
+    """The closed loops of convex edges sharper than ``below`` degrees on the closed outward surface (X, F):
+    a list of (k,) vertex arrays in walking order, one per connected set of such edges in which every
+    vertex has exactly two of them (a rim, not a network of creases)."""
+    E, degrees = interior_dihedrals(X, F)
+    S = E[degrees < below]
+    n = len(X)
+    G = sp.coo_matrix((np.ones(len(S)), (S[:, 0], S[:, 1])), shape=(n, n))
+    G = (G + G.T).tocsr()
+    _, comp = connected_components(G, directed=False)
+    valence = np.diff(G.indptr)
+    loops = []
+    for c in np.unique(comp[S[:, 0]]):  # loop over the few sharp components
+        vs = np.flatnonzero(comp == c)
+        if (valence[vs] != 2).any():
+            continue
+        walk = np.empty(len(vs), dtype=np.int64)
+        walk[0], prev = vs[0], -1
+        for i in range(1, len(vs)):  # a walk along one loop: its length, not the surface's size
+            nb = G.indices[G.indptr[walk[i - 1]]:G.indptr[walk[i - 1] + 1]]
+            walk[i] = nb[0] if nb[0] != prev else nb[1]
+            prev = walk[i - 1]
+        loops.append(walk)
+    return loops
 
 
 #: a hex corner within this x the hex's mean edge length of an input edge counts as on it

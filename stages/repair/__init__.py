@@ -5,7 +5,8 @@ the way around has a wall whose top and bottom are the same chart. Per axis d, a
 the faces labelled ±d can all be flat while every other face keeps a positive extent along e_d
 (:mod:`._axis_lp`); where it cannot, the LP's slack says where the height must jump, and a band of
 faces there is relabelled as a new wall: a step (:mod:`._bands`). Steps are the only edit, besides the
-local cleanup, the separation of opposite labels (:mod:`._opposite`) and the one-ring splitting of
+local cleanup, the separation of opposite labels (:mod:`._opposite`), a collar of the tube's axis around
+a sharp rim where a straight hole leaves the surface (:mod:`._collar`) and the one-ring splitting of
 four-chart corners (:mod:`._corners`), so the repaired labelling stays close to the input (:mod:`._loop`).
 
 Every LP, before and after edits, runs in the deformed input Y, where the normals agree with the input
@@ -28,13 +29,15 @@ from ..mesh import checks, strict
 from ..mesh.errors import RepairInfeasibleError, first
 from ..mesh.labels import NAMES
 from ..mesh.validity import LabelingReport, check_labeling
+from ..mesh.label_cleanup import invalidity_count
 from . import _loop, _surface
+from ._collar import tube_collars
 from ._axis_lp import horizontal_classes
 from ._opposite import coplanar_opposite_touches
 from ._quick_polycube import flipped_per_axis, quick_polycube
 from ._witness import ascending_loops
 
-VERSION = 16
+VERSION = 17
 
 __all__ = ["repair", "improves", "RepairResult", "RepairMetrics", "VERSION"]
 
@@ -51,6 +54,7 @@ class RepairMetrics:
     lp_retries: int                    # HiGHS status-4 retries with another method
     lp_disagreements: int              # slack LP feasible although the feasibility LP was not (tolerance)
     opposite_bands: int
+    tube_collars: int                  # tube openings whose rim got one chart of the tube's axis around it (._collar)
     coplanar_cuts: int                 # fans relabelled where +d and -d charts shared a plane class (vertex touches)
     cleanup_changed: int               # faces relabelled by the local cleanup
     turning_point_edits: int           # relabels that took a turning point out of a boundary (counted in cleanup_changed)
@@ -163,7 +167,9 @@ def repair(
     opt = _loop.Options(max_rounds=max_rounds, W=W, eta=eta, beta=beta, tau_rel=tau_rel, tie_break=tie_break,
                         max_rings=max_rings, max_chart_fraction=max_chart_fraction, cleanup=cleanup)
     if enabled:
-        out = _loop.repair_labels(surf, Ys, L, opt)
+        Lc, n_collars = tube_collars(surf.V, surf.F, L, surf.TT, lambda Lx: invalidity_count(Ys, surf.F, Lx, surf.TT)[0])
+        out = _loop.repair_labels(surf, Ys, Lc, opt)
+        out.tube_collars = n_collars
     else:
         out = _loop.Outcome(L=L.copy())
         out.infeasible_before = _loop.infeasible_axes(Ys, surf.F, L, opt, out)
@@ -234,6 +240,7 @@ def _result(out, L0, report, flipped, enabled, reverted) -> RepairResult:
         lp_retries=int(out.lp_retries),
         lp_disagreements=int(out.lp_disagreements),
         opposite_bands=int(out.opposite_bands),
+        tube_collars=int(out.tube_collars),
         coplanar_cuts=int(out.coplanar_cuts),
         cleanup_changed=int(out.cleanup_changed),
         turning_point_edits=int(out.turning_point_edits),

@@ -81,6 +81,7 @@ class Outcome:
     lp_retries: int = 0
     lp_disagreements: int = 0
     opposite_bands: int = 0
+    tube_collars: int = 0
     coplanar_cuts: int = 0
     cleanup_changed: int = 0
     turning_point_edits: int = 0
