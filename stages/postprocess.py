@@ -61,7 +61,7 @@ from .mesh.sharp_edges import sharpest_edge_at
 from .mesh.simplices import face_normals, mean_edge_length
 from .mesh.untangle import untangle_hexes
 
-VERSION = 42
+VERSION = 43
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,9 @@ def postprocess(
         minimum (:data:`POLISH_MEAN_WEIGHT`), at most :data:`POLISH_SWEEPS` sweeps, with the Hausdorff
         guard; it never lowers the minimum (a move may not lower the worst hex around its point). The
         feature points of hexes still below ``optimize_target`` may leave their curve or corner, as in the
-        released search. 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
+        released search, unless that takes the surface farther than ``fit_hausdorff`` from the input
+        where it was within it (then they keep to their curves, or the mesh stays unpolished; the
+        released search is held to the same rule). 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
         a search costs about as much as finishing a candidate. Polishing every candidate before the
         choice changed it on two bench models, each trading mean for minimum (hexme_i03o_m3 0.398 / 0.875
         -> 0.458 / 0.860, cinolib_cube_minus_sphere 0.542 / 0.990 -> 0.570 / 0.966), and took the kitten at
@@ -353,7 +355,7 @@ def postprocess(
                    untangle=untangle, untangle_rounds=untangle_rounds, untangle_iterations=untangle_iterations,
                    optimize_sweeps=optimize_sweeps if optimize else 0, optimize_target=optimize_target,
                    release_features_below=release_features_below, capture=capture and project,
-                   project=project, cos_feat=cos_feat, projector=projector)
+                   project=project, cos_feat=cos_feat, projector=projector, fit_hausdorff=fit_hausdorff)
     jobs = _padding_jobs(P, H, padding, padding_offset, cos_feat, options, untangle and not released)
     for job in jobs:
         job["relaxed"] = False
@@ -377,7 +379,7 @@ def postprocess(
             best = dict(thin, thin=True)
     if optimize and optimize_sweeps > 0 and polish_target > optimize_target and len(best["H"]):
         best = _polish(best, X, F, polish_target, min(optimize_sweeps, POLISH_SWEEPS), optimize_target, project,
-                       projector)
+                       projector, goal=fit_hausdorff if project else 0.0)
     fit_floor = 0.0
     # one sampling of the input for the fit, the mean polish's distance guard and the reported figures,
     # so that the polish keeps the distance it is measured by
@@ -581,7 +583,7 @@ def closer_to_targets(a, b, **targets) -> bool:
 
 def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_step, untangle, untangle_rounds,
             untangle_iterations, optimize_sweeps, optimize_target, release_features_below, capture, project,
-            cos_feat, projector):
+            cos_feat, projector, fit_hausdorff=0.0):
     """Untangle, smooth and measure one candidate mesh; returns a dict of its arrays and figures."""
     Q, _ = hexmesh.boundary_quads(H)
     on_surface = np.zeros(len(P), dtype=bool)
@@ -607,10 +609,24 @@ def _finish(P, H, X, F, n_pad, *, smoothing, smoothing_iterations, smoothing_ste
         P, sj, haus = _optimize(*args, 0.0, project)
         if release:
             P2, sj2, haus2 = _optimize(*args, release_features_below, project)
-            if sj2.min() > sj.min():
+            if sj2.min() > sj.min() and not _leaves_the_input(P2, P, Q, X, F, fit_hausdorff):
                 P, sj, haus = P2, sj2, haus2
     return dict(P=P, H=H, sj=sj, quality=_quality(sj, haus), n_pad=n_pad, done=done, untangled=untangled,
                 kind=kind, Q=Q, curve_graph=curve_graph, on_surface=on_surface, haus_smoothed=haus_smoothed)
+
+
+def _leaves_the_input(P_released, P_kept, Q, X, F, goal):
+    """Whether the released search's surface (``P_released``) is farther than ``goal`` (relative Hausdorff
+    distance, sampled as the reported figure is) from the input where the other search's (``P_kept``) is
+    within it: feature points set free can leave a sharp rim between the input's vertices, which the
+    search's own guard, at the vertices, does not see (hexme_n10o's collared rim, 29-38 degrees: min SJ
+    0.448 at 1.09 % released, 0.374 at 0.81 % kept on its curves). False when ``goal`` is 0."""
+    if goal <= 0 or not len(Q):
+        return False
+    T = quads_to_triangles(Q)
+    samples = surface_samples(X, F, FIT_SAMPLE_SPACING * mean_edge_length(P_kept, Q))
+    released = sampled_surface_fit(P_released, T, X, F, None, samples=samples)[0]
+    return released > goal >= sampled_surface_fit(P_kept, T, X, F, None, samples=samples)[0]
 
 
 #: rounds of :func:`_capture` that put back the captured points of hexes still inverted, at most
@@ -650,18 +666,25 @@ def _capture(P, H, Q, sj, on_surface, projector, rounds, iterations):
     return P0, sj0, np.zeros((0, 2), dtype=np.int64), False
 
 
-def _polish(candidate, X, F, target, sweeps, release_below, project, projector):
+def _polish(candidate, X, F, target, sweeps, release_below, project, projector, goal=0.0):
     """The finished ``candidate`` with its hexes below ``target`` optimised by one more min-SJ search, in
     which the feature points of hexes still below ``release_below`` may leave their curve or corner.
 
     Its Hausdorff allowance is measured from the smoothed mesh, before the first search, so both searches
-    together keep within one allowance.
+    together keep within one allowance. A search that takes the surface farther than ``goal`` from the
+    input where the candidate was within it (:func:`_leaves_the_input`) is run again with every feature
+    point kept on its curve, and when that one does too the candidate is returned unpolished
+    (hexme_n10o's collared rim: 0.478 / 0.911 / 1.19 % polished with its rim points free, 0.478 / 0.907
+    / 0.60 % without the polish).
     """
     c = candidate
-    P, sj, haus = _optimize(c["P"], c["H"], c["Q"], X, F, projector, c["kind"], c["curve_graph"], c["on_surface"],
-                            c["sj"], c["quality"].hausdorff_rel, sweeps, target, release_below, project,
-                            mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
-    return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+    for release in (release_below, 0.0) if release_below > 0 else (0.0,):
+        P, sj, haus = _optimize(c["P"], c["H"], c["Q"], X, F, projector, c["kind"], c["curve_graph"],
+                                c["on_surface"], c["sj"], c["quality"].hausdorff_rel, sweeps, target, release,
+                                project, mean_weight=POLISH_MEAN_WEIGHT, haus_ref=c["haus_smoothed"])
+        if not _leaves_the_input(P, c["P"], c["Q"], X, F, goal):
+            return dict(c, P=P, sj=sj, quality=_quality(sj, haus))
+    return c
 
 
 def _fit_spacing(candidate):

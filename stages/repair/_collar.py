@@ -9,9 +9,9 @@ are those of the walls' own axes, so the rim carries opposite labels (+Y outside
 thin +X bands on either side, stretches with the same label on both sides, convex and concave polycube
 edges along one knife edge (the bench's min SJ 0.212 there). Relabelling the surface around the rim, out
 to the tube's radius, with the one d label makes the rim a single convex polycube edge between
-perpendicular charts all the way round (min SJ 0.47-0.51 on hexme_n10o, against 0.28 for a collar of
-0.3 and of 0.7: a collar much narrower than the tube squeezes the lip at the knife's tip, a much wider
-one reaches charts the tube has nothing to do with).
+perpendicular charts all the way round (hexme_n10o, radius 0.5: min SJ 0.39-0.48 over four fresh runs;
+collars out to 0.3 and to 0.7 gave 0.28: a collar much narrower than the tube squeezes the lip at the
+knife's tip, a much wider one reaches charts the tube has nothing to do with).
 """
 from __future__ import annotations
 
