@@ -223,8 +223,8 @@ def postprocess(
         feature points of hexes still below ``optimize_target`` may leave their curve or corner, as in the
         released search, unless that takes the surface farther than ``fit_hausdorff`` from the input
         where it was within it (then they keep to their curves, or the mesh stays unpolished; the
-        released search is held to the same rule). 0, or at most ``optimize_target``, disables it. Only the kept mesh is polished:
-        a search costs about as much as finishing a candidate. Polishing every candidate before the
+        released search is held to the same rule). 0, or at most ``optimize_target``, disables it.
+        Only the kept mesh is polished: a search costs about as much as finishing a candidate. Polishing every candidate before the
         choice changed it on two bench models, each trading mean for minimum (hexme_i03o_m3 0.398 / 0.875
         -> 0.458 / 0.860, cinolib_cube_minus_sphere 0.542 / 0.990 -> 0.570 / 0.966), and took the kitten at
         10 k hexes from 2:48 to 3:02. Postprocess on the bench's raw meshes, mean
@@ -674,8 +674,8 @@ def _polish(candidate, X, F, target, sweeps, release_below, project, projector, 
     together keep within one allowance. A search that takes the surface farther than ``goal`` from the
     input where the candidate was within it (:func:`_leaves_the_input`) is run again with every feature
     point kept on its curve, and when that one does too the candidate is returned unpolished
-    (hexme_n10o's collared rim: 0.478 / 0.911 / 1.19 % polished with its rim points free, 0.478 / 0.907
-    / 0.60 % without the polish).
+    (hexme_n10o's collared rim: min / mean SJ / Hausdorff 0.478 / 0.911 / 1.19 % polished with its rim
+    points free, 0.478 / 0.912 / 0.61 % with them held).
     """
     c = candidate
     for release in (release_below, 0.0) if release_below > 0 else (0.0,):

@@ -3,10 +3,13 @@
 A hex with a corner on a convex edge of interior angle theta, its faces on the two sides of the edge,
 has a scaled Jacobian of at most sin(theta) there; where a padding layer wraps the edge, the two layer
 hexes share the angle and each gets at most sin(theta / 2). hexme_n10o's cylindrical hole leaves its
-torus at 29-38 degrees: a padded mesh that follows that rim has hexes of at most 0.25-0.33 there (the
-bench's worst hex, 0.212, has a corner on its 38 degree stretch), and an unpadded or selectively padded
-one loses more at the polycube edges on the smooth cylinder and torus (postprocess of that raw mesh:
-full layer 0.212, selective 0.056, torus-only layer 0.037, none 0.028).
+torus at 29-38 degrees: a padded mesh that follows that rim has hexes of at most 0.25-0.33 there. Before
+the repair's tube collars (:mod:`stages.repair._collar`) its rim was a patchwork of polycube edges, the
+bench's worst hex, 0.212, had a corner on its 38 degree stretch, and an unpadded or selectively padded
+mesh lost more at the polycube edges on the smooth cylinder and torus (full layer 0.212, selective
+0.056, torus-only layer 0.037, none 0.028). Collared, the rim is one convex polycube edge that the
+selective layer leaves unwrapped: a fresh run's worst hex, 0.478, sits at the 28.6 degree tip, where
+sin(theta) = 0.48.
 """
 from __future__ import annotations
 

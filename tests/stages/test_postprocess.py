@@ -14,8 +14,8 @@ from stages.mesh.labels import closest
 from stages.mesh.simplices import face_normals
 from stages.mesh.errors import StageFailedError
 from stages.mesh.untangle import hex_reference_edge
-from stages.postprocess import (MIN_SJ_TIE, HexQuality, _input_feature_edges, better, closer_to_targets, postprocess,
-                                target_score)
+from stages.postprocess import (MIN_SJ_TIE, HexQuality, _input_feature_edges, _leaves_the_input, better,
+                                closer_to_targets, postprocess, target_score)
 from stages.tetrahedralize import tetrahedralize
 from stages.voxelize import voxelize
 from test_mapback import ballish
@@ -37,6 +37,19 @@ def box():
 @pytest.fixture(scope="module")
 def curved():
     return hexes_of(*shapes.box((1.0, 1.0, 1.0), edge=0.125), 1 / 6, warp=ballish)
+
+
+def test_a_search_that_leaves_the_input_is_told_apart(box):
+    # the box mesh fits its input exactly; one corner pulled in by 5 % of the diagonal leaves it
+    m, X, F = box
+    Q, _ = hexmesh.boundary_quads(m.H)
+    corner = np.argmax(m.P.sum(axis=1))
+    pulled = m.P.copy()
+    pulled[corner] -= 0.05 * np.linalg.norm(np.ptp(X, axis=0)) / np.sqrt(3.0)
+    assert _leaves_the_input(pulled, m.P, Q, X, F, 0.01)
+    assert not _leaves_the_input(m.P, pulled, Q, X, F, 0.01)  # the other way round it comes closer
+    assert not _leaves_the_input(pulled, m.P, Q, X, F, 0.1)  # within a looser goal
+    assert not _leaves_the_input(pulled, m.P, Q, X, F, 0.0)  # no goal
 
 
 def test_box_without_padding_stays_exact(box):
