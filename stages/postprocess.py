@@ -224,9 +224,9 @@ def postprocess(
         released search, unless that takes the surface farther than ``fit_hausdorff`` from the input
         where it was within it (then they keep to their curves, or the mesh stays unpolished; the
         released search is held to the same rule). 0, or at most ``optimize_target``, disables it.
-        Only the kept mesh is polished: a search costs about as much as finishing a candidate. Polishing every candidate before the
-        choice changed it on two bench models, each trading mean for minimum (hexme_i03o_m3 0.398 / 0.875
-        -> 0.458 / 0.860, cinolib_cube_minus_sphere 0.542 / 0.990 -> 0.570 / 0.966), and took the kitten at
+        Only the kept mesh is polished: a search costs about as much as finishing a candidate.
+        Polishing every candidate before the choice changed it on two bench models, each trading mean
+        for minimum (hexme_i03o_m3 0.398 / 0.875 -> 0.458 / 0.860, cinolib_cube_minus_sphere 0.542 / 0.990 -> 0.570 / 0.966), and took the kitten at
         10 k hexes from 2:48 to 3:02. Postprocess on the bench's raw meshes, mean
         SJ: hexme_i03o 0.815 -> 0.871, i25o 0.774 -> 0.816, i01o 0.732 -> 0.784, s16o 0.752 -> 0.797,
         cinolib_torus 0.832 -> 0.864 (and its minimum 0.511 -> 0.719). Releasing the feature points of
