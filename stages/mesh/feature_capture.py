@@ -93,7 +93,7 @@ def capture_features(P, Q, X, E, *, reach: float = 1.0):
         radius = reach * h + 0.5 * float(seg_length.max())
         hits = tree.query_ball_point(X[verts], radius)
         near = boundary[np.unique(np.concatenate([np.asarray(i, dtype=np.int64) for i in hits]))]
-        d_near, c_near = _closest_on_edges(P[near], X, edges)
+        d_near, c_near = closest_on_edges(P[near], X, edges)
         if len(ends) == 2:
             a, b = anchor(int(ends[0])), anchor(int(ends[1]))
             targets = {a: X[ends[0]], b: X[ends[1]]}
@@ -174,7 +174,7 @@ def _cheapest_paths(P, e, nodes, d, a, b, *, loop, max_edges):
     return paths
 
 
-def _closest_on_edges(points, X, edges):
+def closest_on_edges(points, X, edges):
     """(n,) distances from ``points`` to the nearest of the segments ``edges`` of ``X`` and (n, 3) the
     closest points (libigl's AABB tree over the segments)."""
     import igl

@@ -40,12 +40,16 @@ def interior_dihedrals(X, F):
 
 
 def closed_sharp_loops(X, F, below: float = 135.0):
-    """The closed loops of convex edges sharper than ``below`` degrees on the closed outward surface (X, F):
-    a list of (k,) vertex arrays in walking order, one per connected set of such edges in which every
-    vertex has exactly two of them (a rim, not a network of creases)."""
+    """The closed loops of convex edges sharper than ``below`` degrees on the closed outward surface (X, F)
+    (:func:`closed_loops` of those edges)."""
     E, degrees = interior_dihedrals(X, F)
-    S = E[degrees < below]
-    n = len(X)
+    return closed_loops(E[degrees < below], len(X))
+
+
+def closed_loops(S, n):
+    """The closed loops of the edge set ``S`` (k, 2) of ``n`` vertices: a list of (m,) vertex arrays in
+    walking order, one per connected set of the edges in which every vertex has exactly two of them (a
+    rim, not a network of creases)."""
     G = sp.coo_matrix((np.ones(len(S)), (S[:, 0], S[:, 1])), shape=(n, n))
     G = (G + G.T).tocsr()
     _, comp = connected_components(G, directed=False)

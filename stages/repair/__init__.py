@@ -167,8 +167,7 @@ def repair(
     opt = _loop.Options(max_rounds=max_rounds, W=W, eta=eta, beta=beta, tau_rel=tau_rel, tie_break=tie_break,
                         max_rings=max_rings, max_chart_fraction=max_chart_fraction, cleanup=cleanup)
     if enabled:
-        Lc, n_collars = tube_collars(surf.V, surf.F, L, surf.TT,
-                                     lambda Lx: invalidity_count(Ys, surf.F, Lx, surf.TT)[0])
+        Lc, n_collars = tube_collars(surf.V, surf.F, L, lambda Lx: invalidity_count(Ys, surf.F, Lx, surf.TT)[0])
         out = _loop.repair_labels(surf, Ys, Lc, opt)
         out.tube_collars = n_collars
     else:

@@ -16,23 +16,23 @@ knife's tip, a much wider one reaches charts the tube has nothing to do with).
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..mesh import labels
-from ..mesh.sharp_edges import closed_sharp_loops, interior_dihedrals
+from ..mesh import adjacency, labels
+from ..mesh.feature_capture import closest_on_edges
+from ..mesh.sharp_edges import closed_loops, interior_dihedrals
 from ..mesh.simplices import face_normals
 
 #: a rim is an edge loop sharper than this (interior degrees) all the way round
 RIM_DEG = 135.0
 
 
-def tube_collars(V, F, L, TT, invalidity):
+def tube_collars(V, F, L, invalidity):
     """Give the surface around every tube opening (:func:`tube_openings`) the tube axis's label.
 
     Parameters
     ----------
-    V : (nV, 3) float64 rest geometry; F : (nF, 3) int32 outward; L : (nF,) int8; TT : (nF, 3) int32.
+    V : (nV, 3) float64 rest geometry; F : (nF, 3) int32 outward; L : (nF,) int8.
     invalidity : callable L -> int
         Local invalidity count; a collar that raises it is not kept.
 
@@ -43,7 +43,7 @@ def tube_collars(V, F, L, TT, invalidity):
     """
     L = np.asarray(L).copy()
     n = 0
-    for collar, label in tube_openings(V, F, L, TT):
+    for collar, label in tube_openings(V, F, L):
         trial = L.copy()
         trial[collar] = label
         if invalidity(trial) <= invalidity(L):
@@ -51,7 +51,7 @@ def tube_collars(V, F, L, TT, invalidity):
     return L, n
 
 
-def tube_openings(V, F, L, TT):
+def tube_openings(V, F, L):
     """(collar faces, label) for every closed sharp rim (:data:`RIM_DEG`) with opposite labels across it
     whose one side is a tube: its faces along the rim carry at least three labels, none of one axis d.
 
@@ -65,10 +65,12 @@ def tube_openings(V, F, L, TT):
     N, A = face_normals(V, F)
     C = V[F].mean(axis=1)
     E, degrees = interior_dihedrals(V, F)
-    join = _smooth_face_pairs(F, TT, E[degrees < RIM_DEG])
+    sharp = degrees < RIM_DEG
+    smooth = adjacency.face_graph(F, ~sharp[adjacency.edge_map(F).F2E])  # E is edge_map(F).E
     out = []
-    for rim in closed_sharp_loops(V, F, RIM_DEG):  # loop over the few rims
-        left, right = _face_of_directed(F, rim, np.roll(rim, -1)), _face_of_directed(F, np.roll(rim, -1), rim)
+    for rim in closed_loops(E[sharp], len(V)):  # loop over the few rims
+        ahead = np.roll(rim, -1)
+        left, right = _face_of_directed(F, rim, ahead), _face_of_directed(F, ahead, rim)
         if not (L[left] == labels.opposite(L[right])).any():
             continue
         for tube, seeds in ((left, right), (right, left)):
@@ -78,9 +80,9 @@ def tube_openings(V, F, L, TT):
                 continue
             d = int(missing[0])
             radius = np.linalg.norm(V[rim] - V[rim].mean(axis=0), axis=1).min()
-            near = _distance_to_polyline(C, V[np.r_[rim, rim[0]]]) < radius
+            near = closest_on_edges(C, V, np.stack([rim, ahead], axis=1))[0] < radius
             near[seeds] = True
-            collar = _reached(near, join, seeds)
+            collar = _reached(near, smooth, seeds)
             sign = 0 if (A[collar] * N[collar, d]).sum() >= 0.0 else 1
             out.append((collar, np.int8(2 * d + sign)))
             break
@@ -90,41 +92,18 @@ def tube_openings(V, F, L, TT):
 def _face_of_directed(F, a, b):
     """(k,) the face holding the directed edge a[i] -> b[i] of each pair (-1 when none)."""
     n = int(F.max()) + 1
-    key = F.ravel() * n + np.roll(F, -1, axis=1).ravel()  # half-edges f0->f1, f1->f2, f2->f0 of every face
+    he = adjacency.directed_edges(F)  # row 3 f + j: edge j of face f
+    key = he[:, 0].astype(np.int64) * n + he[:, 1]
     order = np.argsort(key)
     q = np.asarray(a, dtype=np.int64) * n + np.asarray(b, dtype=np.int64)
     i = np.minimum(np.searchsorted(key[order], q), len(key) - 1)
     return np.where(key[order][i] == q, order[i] // 3, -1)
 
 
-def _smooth_face_pairs(F, TT, sharp_edges):
-    """(k, 2) adjacent face pairs whose shared edge is not in ``sharp_edges`` (m, 2)."""
-    nF = len(F)
-    f = np.repeat(np.arange(nF), 3)
-    j = np.tile(np.arange(3), nF)
-    g = TT.ravel()
-    u, v = F[f, j], F[f, (j + 1) % 3]
-    key = np.minimum(u, v) * (F.max() + 1) + np.maximum(u, v)
-    s = np.sort(sharp_edges, axis=1)
-    sharp = np.isin(key, s[:, 0] * (F.max() + 1) + s[:, 1])
-    keep = (g > f) & ~sharp
-    return np.stack([f[keep], g[keep]], axis=1)
-
-
-def _reached(allowed, pairs, seeds):
-    """(k,) faces of ``allowed`` connected to ``seeds`` through ``pairs`` with both faces allowed."""
-    nF = len(allowed)
-    both = allowed[pairs[:, 0]] & allowed[pairs[:, 1]]
-    p = pairs[both]
-    g = sp.coo_matrix((np.ones(len(p)), (p[:, 0], p[:, 1])), shape=(nF, nF))
-    _, comp = connected_components(g, directed=False)
+def _reached(allowed, graph, seeds):
+    """(k,) faces of ``allowed`` connected to ``seeds`` in the face graph ``graph`` through allowed faces."""
+    idx = np.flatnonzero(allowed)
+    _, comp = connected_components(graph[idx][:, idx], directed=False)
     hit = np.zeros(comp.max() + 1, dtype=bool)
-    hit[comp[seeds]] = True
-    return np.flatnonzero(allowed & hit[comp])
-
-
-def _distance_to_polyline(P, Q):
-    """(n,) distance from every point of P (n, 3) to the polyline Q (m, 3)."""
-    a, ab = Q[:-1], Q[1:] - Q[:-1]
-    t = np.clip(np.einsum("nmj,mj->nm", P[:, None] - a, ab) / np.maximum((ab * ab).sum(axis=1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(a + t[..., None] * ab - P[:, None], axis=2).min(axis=1)
+    hit[comp[np.searchsorted(idx, seeds)]] = True
+    return idx[hit[comp]]

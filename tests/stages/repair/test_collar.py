@@ -38,14 +38,14 @@ def test_square_ring_has_two_hole_rims_and_no_outer_loop():
 def test_collar_gives_the_rim_one_chart_of_the_tube_axis():
     V, F, L, TT, C = ring_with_opposite_rim()
     assert len(opposite_edges(F, L, TT)) > 0
-    openings = tube_openings(V, F, L, TT)
+    openings = tube_openings(V, F, L)
     assert len(openings) == 1
     collar, label = openings[0]
     assert label == 4  # the tube runs along Z and the top faces +Z
     assert (C[collar, 2] > 1.2 - 1e-9).all()  # the top only: the walls keep their labels
     dist = np.maximum(np.abs(C[collar, :2] - 1.5).max(axis=1) - 0.5, 0.0)  # to the square rim
     assert dist.max() <= 0.5 + 0.1  # within the hole's half width, the tube's radius
-    L2, n = tube_collars(V, F, L, TT, lambda Lx: invalidity_count(V, F, Lx, TT)[0])
+    L2, n = tube_collars(V, F, L, lambda Lx: invalidity_count(V, F, Lx, TT)[0])
     assert n == 1
     assert len(opposite_edges(F, L2, TT)) == 0
     assert (L2[C[:, 2] < 1.2 - 1e-9] == L[C[:, 2] < 1.2 - 1e-9]).all()
@@ -54,7 +54,6 @@ def test_collar_gives_the_rim_one_chart_of_the_tube_axis():
 def test_no_collar_without_opposite_labels_across_the_rim():
     V, F = shapes.square_ring(drop=0.0, edge=0.1)
     L = labels.closest(face_normals(V, F)[0])
-    TT, _ = adjacency.face_adjacency(F)
-    assert tube_openings(V, F, L, TT) == []
-    L2, n = tube_collars(V, F, L, TT, lambda Lx: 0)
+    assert tube_openings(V, F, L) == []
+    L2, n = tube_collars(V, F, L, lambda Lx: 0)
     assert n == 0 and np.array_equal(L, L2)
